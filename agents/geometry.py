@@ -1,0 +1,104 @@
+"""Outer set operations on the ground plane (ARCHITECTURE.md section 6).
+
+Every function here returns a set that contains the exact result: arcs are
+circumscribed, boxes are swept exactly, and a small margin absorbs floating-point
+rounding of the overlay. The estimator uses nothing else to change a set.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import shapely
+from shapely.geometry import MultiPolygon, Polygon
+from shapely.geometry.base import BaseGeometry
+
+# Rounding margin, in metres: far above the overlay's rounding (about 1e-10 m for
+# coordinates of a few km) and far below anything a person would measure.
+EPS_M = 1e-6
+QUAD_SEGS = 8
+EMPTY = MultiPolygon()
+
+
+def polygonal(g: BaseGeometry) -> BaseGeometry:
+    """Only the areal part of an overlay result (lines and points have no area)."""
+    if g.is_empty:
+        return EMPTY
+    if isinstance(g, (Polygon, MultiPolygon)):
+        return g
+    parts = [p for p in shapely.get_parts(g) if isinstance(p, (Polygon, MultiPolygon)) and not p.is_empty]
+    if not parts:
+        return EMPTY
+    return shapely.union_all(parts)
+
+
+def dilate_disk(g: BaseGeometry, r: float) -> BaseGeometry:
+    """An outer bound of the Minkowski sum of g with the disk of radius r.
+
+    Shapely's buffer inscribes its arcs in the circle; buffering by
+    r / cos(pi / (4 quad_segs)) circumscribes them instead.
+    """
+    if r <= 0 or g.is_empty:
+        return g
+    rr = r / math.cos(math.pi / (4 * QUAD_SEGS)) + EPS_M
+    return polygonal(g.buffer(rr, quad_segs=QUAD_SEGS))
+
+
+def dilate_box(g: BaseGeometry, r: float) -> BaseGeometry:
+    """The Minkowski sum of g with the square [-r, r]^2, exact (plus EPS_M).
+
+    The sum of a polygon with a convex set is the polygon together with every edge
+    swept by the set; a swept edge is the convex hull of the edge's ends moved to the
+    square's corners.
+    """
+    if r <= 0 or g.is_empty:
+        return g
+    rr = r + EPS_M
+    corners = np.array([[-rr, -rr], [rr, -rr], [rr, rr], [-rr, rr]])
+    hulls = []
+    for ring in shapely.get_rings(g):
+        c = np.asarray(ring.coords)
+        a, b = c[:-1], c[1:]
+        pts = np.concatenate([a[:, None, :] + corners, b[:, None, :] + corners], axis=1)  # (n, 8, 2)
+        hulls.extend(shapely.convex_hull(shapely.multipoints(pts)))
+    return polygonal(shapely.union_all([g, *hulls]))
+
+
+def measurement_box(y: tuple[float, float], w: tuple[float, float]) -> Polygon:
+    """The pre-image y - [w] of eq 8, grown by the rounding margin."""
+    return shapely.box(y[0] - w[0] - EPS_M, y[1] - w[1] - EPS_M, y[0] + w[0] + EPS_M, y[1] + w[1] + EPS_M)
+
+
+def erode(g: BaseGeometry, margin: float) -> BaseGeometry:
+    """A subset of g: what may safely be subtracted as 'seen and empty'."""
+    if g.is_empty:
+        return EMPTY
+    return polygonal(g.buffer(-margin, join_style="mitre"))
+
+
+def intersect(a: BaseGeometry, b: BaseGeometry) -> BaseGeometry:
+    return polygonal(a.intersection(b))
+
+
+def subtract(a: BaseGeometry, b: BaseGeometry) -> BaseGeometry:
+    if b.is_empty:
+        return a
+    return polygonal(a.difference(b))
+
+
+def outer_simplify(g: BaseGeometry, tol: float) -> BaseGeometry:
+    """Fewer vertices, still a superset: simplify within tol, then dilate by tol.
+
+    Douglas-Peucker keeps every point of g within tol of the result (Hausdorff
+    distance <= tol), so the dilation by tol covers g. The area added is at most
+    perimeter x tol x 1.04 (mitre corners) on top of the simplification's error.
+    """
+    if g.is_empty or tol <= 0:
+        return g
+    s = polygonal(shapely.simplify(g, tol, preserve_topology=True))
+    return polygonal(s.buffer(tol * (1 + 1e-6) + EPS_M, join_style="mitre", mitre_limit=2.0))
+
+
+def vertex_count(g: BaseGeometry) -> int:
+    return int(shapely.get_num_coordinates(g))

@@ -1,0 +1,113 @@
+"""What an actor sees of the wire, and the deterministic in-memory bus.
+
+An actor (the world, a UAV, the recorder) is a state machine driven by three calls:
+``start`` once every peer it needs is alive, ``on_message`` for each payload on a key
+it subscribes to, ``on_peer`` when a process appears or dies. It answers by publishing
+bytes on relative keys through an :class:`Outbox`. It never touches a socket, a clock
+or a file of the wire, so the same actor runs over Zenoh (:mod:`protocol.zenoh_bus`)
+and over :class:`InMemoryBus`, and both encode and decode every message.
+"""
+
+from __future__ import annotations
+
+import logging
+from abc import ABC, abstractmethod
+from collections import Counter, deque
+from typing import Callable, Protocol
+
+from protocol import keys
+
+log = logging.getLogger(__name__)
+
+
+class Outbox(Protocol):
+    def publish(self, key: str, payload: bytes) -> None: ...
+
+
+class Actor(ABC):
+    """A process's logic, free of transport."""
+
+    name: str  # "world", "uav/3", "recorder": also its liveliness token
+
+    def __init__(self) -> None:
+        self.rejected: Counter[str] = Counter()  # reason -> count
+        self.published = 0
+
+    @abstractmethod
+    def subscriptions(self) -> list[str]:
+        """Relative key expressions to receive (``*`` and ``**`` allowed)."""
+
+    def required_peers(self) -> list[str]:
+        """Process names that must be alive before ``start``."""
+        return []
+
+    def start(self, out: Outbox) -> None:
+        """Called once, when every required peer is alive."""
+
+    @abstractmethod
+    def on_message(self, key: str, payload: bytes, out: Outbox) -> None: ...
+
+    def on_peer(self, name: str, alive: bool, out: Outbox) -> None:
+        """A process's liveliness changed."""
+
+    @property
+    @abstractmethod
+    def done(self) -> bool: ...
+
+    def reject(self, key: str, reason: str) -> None:
+        """Count and log a payload that is refused: nothing else happens."""
+        kind = key.split("/")[-1] if key else "?"
+        self.rejected[kind] += 1
+        log.warning("%s rejected a message on %s: %s", self.name, key, reason)
+
+
+class InMemoryBus:
+    """A single-process, deterministic bus: FIFO delivery, actors served in order.
+
+    ``intercept(actor, key, payload)`` may veto a publication (return False): the
+    executor uses it to kill an actor at a chosen point.
+    """
+
+    def __init__(self, actors: list[Actor], intercept: Callable[[Actor, str, bytes], bool] | None = None):
+        self.actors = list(actors)
+        self.queue: deque[tuple[str, bytes]] = deque()
+        self.intercept = intercept
+        self.delivered = 0
+        self.published = 0
+        self._dead: list[Actor] = []
+
+    def outbox(self, actor: Actor) -> Outbox:
+        bus = self
+
+        class _Out:
+            def publish(self, key: str, payload: bytes) -> None:
+                if actor in bus._dead:
+                    return
+                if bus.intercept is not None and not bus.intercept(actor, key, payload):
+                    return
+                actor.published += 1
+                bus.published += 1
+                bus.queue.append((key, payload))
+
+        return _Out()
+
+    def kill(self, actor: Actor) -> None:
+        """The actor's process is gone: nothing more from or to it; peers are told."""
+        if actor in self._dead:
+            return
+        self._dead.append(actor)
+        self.actors.remove(actor)
+        for other in list(self.actors):
+            other.on_peer(actor.name, False, self.outbox(other))
+
+    def run(self, on_delivery: Callable[[str], None] | None = None) -> None:
+        for a in list(self.actors):
+            a.start(self.outbox(a))
+        while self.queue:
+            key, payload = self.queue.popleft()
+            for a in list(self.actors):
+                if any(keys.matches(p, key) for p in a.subscriptions()):
+                    self.delivered += 1
+                    a.on_message(key, payload, self.outbox(a))
+            if on_delivery is not None:
+                on_delivery(key)

@@ -1,0 +1,481 @@
+"""Message types of the key space (ARCHITECTURE.md section 4, a contract).
+
+Each type is a frozen dataclass with its JSON encoding and decoding side by side and a
+JSON schema (the recorder writes it into the MCAP file). Payloads are UTF-8 JSON
+objects; a set is a GeoJSON ``Polygon`` or ``MultiPolygon`` in ground-plane metres (the
+empty set: a ``MultiPolygon`` with no coordinates). Every decoding error, whatever its
+cause, is a :class:`ProtocolError`: a receiver counts it, logs it and drops the message.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import shapely
+from shapely.geometry import MultiPolygon, Polygon, mapping
+from shapely.geometry.base import BaseGeometry
+
+MAX_PAYLOAD_BYTES = 16 * 1024 * 1024
+MAX_VERTICES = 200_000
+MAX_TARGET_ID = 1_000_000
+
+
+class ProtocolError(ValueError):
+    """A payload that is not a valid message of its key."""
+
+
+# --- sets -------------------------------------------------------------------------
+
+def encode_set(g: BaseGeometry) -> dict:
+    if g.is_empty:
+        return {"type": "MultiPolygon", "coordinates": []}
+    if not isinstance(g, (Polygon, MultiPolygon)):
+        raise ProtocolError(f"a set must be polygonal, got {g.geom_type}")
+    return mapping(g)
+
+
+def _ring(coords: Any, where: str) -> list[tuple[float, float]]:
+    if not isinstance(coords, list) or len(coords) < 4:
+        raise ProtocolError(f"{where}: a ring needs at least 4 positions")
+    out = []
+    for p in coords:
+        if not (isinstance(p, list) and len(p) in (2, 3)):
+            raise ProtocolError(f"{where}: a position is [x, y]")
+        out.append((_num(p[0], where), _num(p[1], where)))
+    return out
+
+
+def _polygon(rings: Any, where: str) -> Polygon:
+    if not isinstance(rings, list) or not rings:
+        raise ProtocolError(f"{where}: a polygon is a non-empty list of rings")
+    rs = [_ring(r, where) for r in rings]
+    return Polygon(rs[0], rs[1:])
+
+
+def decode_set(obj: Any, where: str = "set") -> BaseGeometry:
+    if not isinstance(obj, dict) or obj.get("type") not in ("Polygon", "MultiPolygon"):
+        raise ProtocolError(f"{where}: expected a GeoJSON Polygon or MultiPolygon")
+    coords = obj.get("coordinates")
+    if not isinstance(coords, list):
+        raise ProtocolError(f"{where}: coordinates must be a list")
+    if obj["type"] == "Polygon":
+        g: BaseGeometry = _polygon(coords, where)
+    else:
+        g = MultiPolygon([_polygon(p, where) for p in coords]) if coords else MultiPolygon()
+    if shapely.get_num_coordinates(g) > MAX_VERTICES:
+        raise ProtocolError(f"{where}: more than {MAX_VERTICES} vertices")
+    if not g.is_valid:
+        raise ProtocolError(f"{where}: invalid polygon ({shapely.is_valid_reason(g)})")
+    return g
+
+
+# --- field checks -------------------------------------------------------------------
+
+def _num(v: Any, where: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise ProtocolError(f"{where}: expected a finite number, got {v!r}")
+    return float(v)
+
+
+def _int(v: Any, where: str, hi: int = MAX_TARGET_ID) -> int:
+    if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= hi:
+        raise ProtocolError(f"{where}: expected an integer in [0, {hi}], got {v!r}")
+    return v
+
+
+def _get(d: dict, name: str, typ: str) -> Any:
+    if name not in d:
+        raise ProtocolError(f"missing field '{name}'")
+    return d[name]
+
+
+def _list(v: Any, where: str) -> list:
+    if not isinstance(v, list):
+        raise ProtocolError(f"{where}: expected a list")
+    return v
+
+
+def _points(v: Any, where: str) -> tuple[tuple[float, float], ...]:
+    out = []
+    for p in _list(v, where):
+        if not (isinstance(p, list) and len(p) == 2):
+            raise ProtocolError(f"{where}: a point is [x, y]")
+        out.append((_num(p[0], where), _num(p[1], where)))
+    return tuple(out)
+
+
+_NUM = {"type": "number"}
+_INT = {"type": "integer", "minimum": 0}
+_SET = {
+    "type": "object",
+    "description": "GeoJSON Polygon or MultiPolygon, ground-plane metres",
+    "properties": {"type": {"enum": ["Polygon", "MultiPolygon"]}, "coordinates": {"type": "array"}},
+    "required": ["type", "coordinates"],
+}
+_POINTS = {"type": "array", "items": {"type": "array", "items": _NUM, "minItems": 2, "maxItems": 2}}
+
+
+def _schema(name: str, props: dict, required: list[str]) -> dict:
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": f"setfleet.{name}",
+        "type": "object",
+        "properties": props,
+        "required": required,
+    }
+
+
+class Message:
+    """Base of every message type: ``to_json``/``from_json`` and the byte codec."""
+
+    TYPE: ClassVar[str]
+    SCHEMA: ClassVar[dict]
+    step: int
+
+    def to_json(self) -> dict:  # pragma: no cover - every subclass overrides
+        raise NotImplementedError
+
+    @classmethod
+    def from_json(cls, d: dict) -> Message:  # pragma: no cover
+        raise NotImplementedError
+
+    def encode(self) -> bytes:
+        return json.dumps(self.to_json(), separators=(",", ":"), allow_nan=False).encode()
+
+    @classmethod
+    def decode(cls, payload: bytes) -> Message:
+        if len(payload) > MAX_PAYLOAD_BYTES:
+            raise ProtocolError(f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}")
+        try:
+            d = json.loads(payload.decode("utf-8"), parse_constant=_no_constant)
+        except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+            raise ProtocolError(f"not UTF-8 JSON: {exc}") from None
+        if not isinstance(d, dict):
+            raise ProtocolError("a payload is a JSON object")
+        try:
+            return cls.from_json(d)
+        except ProtocolError:
+            raise
+        except (TypeError, ValueError, KeyError, AttributeError, shapely.errors.ShapelyError) as exc:
+            raise ProtocolError(f"bad {cls.TYPE}: {exc}") from None
+
+
+def _no_constant(name: str) -> Any:
+    raise ProtocolError(f"{name} is not allowed")
+
+
+@dataclass(frozen=True)
+class State(Message):
+    TYPE: ClassVar[str] = "State"
+    step: int
+    uav: int
+    x: float
+    y: float
+    z: float
+    heading: float
+
+    def to_json(self) -> dict:
+        return {"step": self.step, "uav": self.uav, "x": self.x, "y": self.y, "z": self.z, "heading": self.heading}
+
+    @classmethod
+    def from_json(cls, d: dict) -> State:
+        return cls(
+            _int(_get(d, "step", ""), "step"),
+            _int(_get(d, "uav", ""), "uav"),
+            *(_num(_get(d, k, ""), k) for k in ("x", "y", "z", "heading")),
+        )
+
+
+State.SCHEMA = _schema(
+    "State",
+    {"step": _INT, "uav": _INT, "x": _NUM, "y": _NUM, "z": _NUM, "heading": _NUM},
+    ["step", "uav", "x", "y", "z", "heading"],
+)
+
+
+@dataclass(frozen=True)
+class Detection:
+    target: int
+    box: tuple[float, float, float, float]  # xmin, ymin, xmax, ymax: y - [w], eq 8
+
+
+@dataclass(frozen=True)
+class Detections(Message):
+    TYPE: ClassVar[str] = "Detections"
+    step: int
+    uav: int
+    detections: tuple[Detection, ...]
+
+    def to_json(self) -> dict:
+        return {
+            "step": self.step,
+            "uav": self.uav,
+            "detections": [{"target": d.target, "box": list(d.box)} for d in self.detections],
+        }
+
+    @classmethod
+    def from_json(cls, d: dict) -> Detections:
+        dets = []
+        seen = set()
+        for n, item in enumerate(_list(_get(d, "detections", ""), "detections")):
+            if not isinstance(item, dict):
+                raise ProtocolError(f"detections[{n}]: expected an object")
+            t = _int(_get(item, "target", ""), f"detections[{n}].target")
+            b = _list(_get(item, "box", ""), f"detections[{n}].box")
+            if len(b) != 4:
+                raise ProtocolError(f"detections[{n}].box: expected [xmin, ymin, xmax, ymax]")
+            bx = tuple(_num(v, f"detections[{n}].box") for v in b)
+            if not (bx[0] <= bx[2] and bx[1] <= bx[3]):
+                raise ProtocolError(f"detections[{n}].box: min above max")
+            if t in seen:
+                raise ProtocolError(f"detections[{n}]: target {t} twice")
+            seen.add(t)
+            dets.append(Detection(t, bx))
+        return cls(_int(_get(d, "step", ""), "step"), _int(_get(d, "uav", ""), "uav"), tuple(dets))
+
+
+Detections.SCHEMA = _schema(
+    "Detections",
+    {
+        "step": _INT,
+        "uav": _INT,
+        "detections": {
+            "type": "array",
+            "items": {
+                "type": "object",
+                "properties": {"target": _INT, "box": {"type": "array", "items": _NUM, "minItems": 4, "maxItems": 4}},
+                "required": ["target", "box"],
+            },
+        },
+    },
+    ["step", "uav", "detections"],
+)
+
+
+def _targets_json(targets: dict) -> list:
+    return [{"id": j, "set": encode_set(z)} for j, z in sorted(targets.items())]
+
+
+def _targets_from(v: Any) -> dict[int, BaseGeometry]:
+    out: dict[int, BaseGeometry] = {}
+    for n, item in enumerate(_list(v, "targets")):
+        if not isinstance(item, dict):
+            raise ProtocolError(f"targets[{n}]: expected an object")
+        j = _int(_get(item, "id", ""), f"targets[{n}].id")
+        if j in out:
+            raise ProtocolError(f"targets[{n}]: id {j} twice")
+        out[j] = decode_set(_get(item, "set", ""), f"targets[{n}].set")
+    return out
+
+
+@dataclass(frozen=True)
+class Estimate(Message):
+    """A UAV's local sets k|k, for its neighbours."""
+
+    TYPE: ClassVar[str] = "Estimate"
+    step: int
+    uav: int
+    x: float
+    y: float
+    heading: float
+    targets: dict[int, BaseGeometry] = field(hash=False)  # j -> Z_j; D is its keys
+    undetected: BaseGeometry = field(hash=False)
+    plan: tuple[tuple[float, float], ...] = ()  # the sender's planned positions k+1..k+h
+
+    @property
+    def detected(self) -> list[int]:
+        return sorted(self.targets)
+
+    def _base_json(self) -> dict:
+        return {
+            "step": self.step,
+            "uav": self.uav,
+            "x": self.x,
+            "y": self.y,
+            "heading": self.heading,
+            "detected": self.detected,
+            "targets": _targets_json(self.targets),
+            "undetected": encode_set(self.undetected),
+            "plan": [list(p) for p in self.plan],
+        }
+
+    def to_json(self) -> dict:
+        return self._base_json()
+
+    @staticmethod
+    def _base_from(d: dict) -> dict:
+        targets = _targets_from(_get(d, "targets", ""))
+        detected = [_int(j, "detected") for j in _list(_get(d, "detected", ""), "detected")]
+        if sorted(detected) != sorted(targets) or len(set(detected)) != len(detected):
+            raise ProtocolError("detected must list exactly the ids in targets")
+        return dict(
+            step=_int(_get(d, "step", ""), "step"),
+            uav=_int(_get(d, "uav", ""), "uav"),
+            x=_num(_get(d, "x", ""), "x"),
+            y=_num(_get(d, "y", ""), "y"),
+            heading=_num(_get(d, "heading", ""), "heading"),
+            targets=targets,
+            undetected=decode_set(_get(d, "undetected", ""), "undetected"),
+            plan=_points(d.get("plan", []), "plan"),
+        )
+
+    @classmethod
+    def from_json(cls, d: dict) -> Estimate:
+        return cls(**cls._base_from(d))
+
+
+_ESTIMATE_PROPS = {
+    "step": _INT,
+    "uav": _INT,
+    "x": _NUM,
+    "y": _NUM,
+    "heading": _NUM,
+    "detected": {"type": "array", "items": _INT},
+    "targets": {
+        "type": "array",
+        "items": {"type": "object", "properties": {"id": _INT, "set": _SET}, "required": ["id", "set"]},
+    },
+    "undetected": _SET,
+    "plan": _POINTS,
+}
+_ESTIMATE_REQUIRED = ["step", "uav", "x", "y", "heading", "detected", "targets", "undetected"]
+Estimate.SCHEMA = _schema("Estimate", _ESTIMATE_PROPS, _ESTIMATE_REQUIRED)
+
+
+@dataclass(frozen=True)
+class Link:
+    """What became of one neighbour's estimate at the receiver this step."""
+
+    sender: int
+    status: str  # one of LINK_STATUSES
+    age: int = 0  # steps between the estimate's step and the step it was fused at
+
+
+LINK_STATUSES = ("delivered", "dropped", "partitioned", "delayed", "out_of_range", "lost")
+
+
+@dataclass(frozen=True)
+class Fused(Estimate):
+    """A UAV's sets after fusion at step k, with Phi, its visible FoV and its plan."""
+
+    TYPE: ClassVar[str] = "Fused"
+    phi: float = 0.0
+    fov: BaseGeometry = field(default_factory=MultiPolygon, hash=False)
+    links: tuple[Link, ...] = ()
+
+    def to_json(self) -> dict:
+        d = self._base_json()
+        d["phi"] = self.phi
+        d["fov"] = encode_set(self.fov)
+        d["links"] = [{"from": l.sender, "status": l.status, "age": l.age} for l in self.links]
+        return d
+
+    @classmethod
+    def from_json(cls, d: dict) -> Fused:
+        links = []
+        for n, item in enumerate(_list(d.get("links", []), "links")):
+            if not isinstance(item, dict) or item.get("status") not in LINK_STATUSES:
+                raise ProtocolError(f"links[{n}]: expected {{from, status, age}} with a known status")
+            links.append(Link(_int(item.get("from"), "links.from"), item["status"], _int(item.get("age", 0), "links.age")))
+        return cls(
+            **cls._base_from(d),
+            phi=_num(_get(d, "phi", ""), "phi"),
+            fov=decode_set(_get(d, "fov", ""), "fov"),
+            links=tuple(links),
+        )
+
+
+Fused.SCHEMA = _schema(
+    "Fused",
+    {
+        **_ESTIMATE_PROPS,
+        "phi": _NUM,
+        "fov": _SET,
+        "links": {
+            "type": "array",
+            "items": {
+                "type": "object",
+                "properties": {"from": _INT, "status": {"enum": list(LINK_STATUSES)}, "age": _INT},
+            },
+        },
+    },
+    _ESTIMATE_REQUIRED + ["phi", "fov", "plan"],
+)
+
+
+@dataclass(frozen=True)
+class Truth(Message):
+    """The ground truth at step k: for the recorder only, no agent subscribes."""
+
+    TYPE: ClassVar[str] = "Truth"
+    step: int
+    time_s: float
+    targets: tuple[tuple[int, float, float], ...]  # id, x, y
+    uavs: tuple[tuple[int, float, float, float, float], ...]  # id, x, y, z, heading
+
+    def to_json(self) -> dict:
+        return {
+            "step": self.step,
+            "time_s": self.time_s,
+            "targets": [{"id": j, "x": x, "y": y} for j, x, y in self.targets],
+            "uavs": [{"id": i, "x": x, "y": y, "z": z, "heading": h} for i, x, y, z, h in self.uavs],
+        }
+
+    @classmethod
+    def from_json(cls, d: dict) -> Truth:
+        targets, uavs = [], []
+        for n, t in enumerate(_list(_get(d, "targets", ""), "targets")):
+            if not isinstance(t, dict):
+                raise ProtocolError(f"targets[{n}]: expected an object")
+            targets.append((_int(t.get("id"), "targets.id"), _num(t.get("x"), "targets.x"), _num(t.get("y"), "targets.y")))
+        for n, u in enumerate(_list(_get(d, "uavs", ""), "uavs")):
+            if not isinstance(u, dict):
+                raise ProtocolError(f"uavs[{n}]: expected an object")
+            uavs.append(
+                (_int(u.get("id"), "uavs.id"), *(_num(u.get(k), f"uavs.{k}") for k in ("x", "y", "z", "heading")))
+            )
+        return cls(_int(_get(d, "step", ""), "step"), _num(_get(d, "time_s", ""), "time_s"), tuple(targets), tuple(uavs))
+
+
+Truth.SCHEMA = _schema(
+    "Truth",
+    {
+        "step": _INT,
+        "time_s": _NUM,
+        "targets": {"type": "array", "items": {"type": "object", "properties": {"id": _INT, "x": _NUM, "y": _NUM}}},
+        "uavs": {
+            "type": "array",
+            "items": {
+                "type": "object",
+                "properties": {"id": _INT, "x": _NUM, "y": _NUM, "z": _NUM, "heading": _NUM},
+            },
+        },
+    },
+    ["step", "time_s", "targets", "uavs"],
+)
+
+BY_KIND: dict[str, type[Message]] = {
+    "state": State,
+    "detections": Detections,
+    "estimate": Estimate,
+    "fused": Fused,
+    "truth": Truth,
+}
+TYPES: tuple[type[Message], ...] = (State, Detections, Estimate, Fused, Truth)
+
+
+def decode_for_key(rest: str, payload: bytes) -> Message:
+    """Decode a payload by its relative key, checking the key and payload agree."""
+    from protocol import keys
+
+    try:
+        kind, uav = keys.parse(rest)
+    except ValueError as exc:
+        raise ProtocolError(str(exc)) from None
+    msg = BY_KIND[kind].decode(payload)
+    if uav is not None and getattr(msg, "uav", None) != uav:
+        raise ProtocolError(f"key names UAV {uav}, payload names UAV {getattr(msg, 'uav', None)}")
+    return msg

@@ -1,0 +1,145 @@
+"""The ``setfleet`` command: run, check, salvage, replay, bench, scenarios."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import secrets
+import sys
+from pathlib import Path
+
+from world.scenario import PLANNERS, ScenarioError, builtin_names, load_scenario, with_overrides
+
+
+def _scenario_from_args(args) -> "Scenario":  # noqa: F821
+    sc = load_scenario(args.scenario)
+    return with_overrides(
+        sc,
+        **{
+            "planner.kind": args.planner,
+            "planner.criterion": getattr(args, "criterion", None),
+            "seed": args.seed,
+            "steps": args.steps,
+        },
+    )
+
+
+def add_zenoh_flags(p: argparse.ArgumentParser) -> None:
+    """The flags every process and ``setfleet run`` share (zenoh-python examples' style)."""
+    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="Zenoh endpoint to listen on (repeatable)")
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="Zenoh endpoint to connect to (repeatable)")
+    p.add_argument("--config", metavar="FILE", help="a Zenoh JSON5 configuration file, applied first")
+    p.add_argument("--run-id", metavar="ID", help="the run id: keys are setfleet/<ID>/... (default: random)")
+
+
+def cmd_run(args) -> int:
+    from tools import summary as S
+    from tools.audit import audit
+
+    sc = _scenario_from_args(args)
+    out = Path(args.out or f"runs/{sc.name}")
+    out.mkdir(parents=True, exist_ok=True)
+    run_id = args.run_id or f"{sc.name}-{secrets.token_hex(4)}"
+    if args.executor == "inprocess":
+        from tools.inprocess import run_inprocess
+        from tools.progress import StepBar
+
+        with StepBar(sc.steps, enabled=not args.quiet) as bar:
+            res = run_inprocess(sc, out, run_id, on_step=bar.update)
+        extra = {"executor": "inprocess", "messages_published": res.published, "messages_recorded": res.recorded,
+                 "rejected": res.rejected}
+        wall = res.wall_s
+    else:
+        from tools.supervisor import SupervisorError, run_processes
+
+        try:
+            res = run_processes(sc, out, run_id, args)
+        except SupervisorError as exc:
+            print(f"setfleet run: {exc}", file=sys.stderr)
+            return 1
+        extra = {"executor": "processes", "messages_published": res.published, "messages_recorded": res.recorded,
+                 "rejected": res.rejected, "startup_s": res.startup_s, "exit_codes": res.exit_codes}
+        wall = res.wall_s
+    rep = audit(out / "log.mcap")
+    summ = S.build(rep, run_id, wall, sc.period_s, **extra)
+    S.write(out, summ)
+    if not args.quiet:
+        print(S.table(summ))
+        print(f"wrote {out / 'log.mcap'}, {out / 'summary.json'}")
+    return 0 if rep.ok else 1
+
+
+def cmd_check(args) -> int:
+    from tools.audit import audit
+
+    rep = audit(args.log)
+    print(rep.text())
+    return 0 if rep.ok else 1
+
+
+def cmd_scenarios(args) -> int:
+    if args.show:
+        print(load_scenario(args.show).to_toml())
+        return 0
+    for n in builtin_names():
+        sc = load_scenario(n)
+        print(f"{n:16} {sc.uavs.count} UAVs, {sc.targets.count} targets at <= {sc.targets.max_speed_mps} m/s, "
+              f"{len(sc.obstacles)} buildings, {sc.steps} steps")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="setfleet", description=__doc__)
+    ap.add_argument("-v", "--verbose", action="store_true")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+
+    r = sub.add_parser("run", help="run a scenario: a fleet of processes over Zenoh, or in one process")
+    r.add_argument("scenario", help=f"a built-in ({', '.join(builtin_names())}) or a TOML file")
+    r.add_argument("--out", help="output folder (default runs/<scenario name>)")
+    r.add_argument("--executor", choices=["processes", "inprocess"], default="processes")
+    r.add_argument("--planner", choices=PLANNERS, help="override planner.kind")
+    r.add_argument("--criterion", choices=["paper", "tracking"], help="override planner.criterion")
+    r.add_argument("--seed", type=int, help="override seed")
+    r.add_argument("--steps", type=int, help="override steps")
+    r.add_argument("--realtime", action="store_true", help="wall-clock period with deadlines instead of barriers")
+    r.add_argument("--quiet", action="store_true", help="no progress bar, no table")
+    r.add_argument("--spawn", action="store_true", help="also stream to a native Rerun viewer")
+    r.add_argument("--rerun-connect", metavar="URL", help="also stream to a Rerun viewer at this gRPC URL")
+    add_zenoh_flags(r)
+    r.set_defaults(func=cmd_run)
+
+    c = sub.add_parser("check", help="audit a log: containment, Phi, detections, contract")
+    c.add_argument("log", help="a log.mcap")
+    c.set_defaults(func=cmd_check)
+
+    s = sub.add_parser("scenarios", help="list the built-in scenarios")
+    s.add_argument("--show", metavar="NAME", help="print a scenario resolved, every default written out")
+    s.set_defaults(func=cmd_scenarios)
+
+    for name, module in (("salvage", "tools.salvage"), ("replay", "tools.replay"), ("bench", "tools.bench")):
+        try:
+            mod = __import__(module, fromlist=["add_parser"])
+        except ImportError:
+            continue
+        mod.add_parser(sub)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return args.func(args)
+    except ScenarioError as exc:
+        print(f"setfleet: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("setfleet: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

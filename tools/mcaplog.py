@@ -1,0 +1,106 @@
+"""The MCAP log of a run (ARCHITECTURE.md section 5, a contract).
+
+One channel per key (topic = the full key), message encoding ``json``, schema
+encoding ``jsonschema`` with a schema named ``setfleet.<Type>``, and a metadata record
+``scenario`` whose ``toml`` holds the resolved scenario. Any MCAP reader can read it.
+Log times are simulated time (step x period) plus the arrival rank within the step,
+so the in-process executor writes byte-identical logs for the same scenario and seed.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Iterator
+
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
+
+from protocol import keys
+from protocol.messages import BY_KIND, TYPES
+
+SCENARIO_METADATA = "scenario"
+RUN_METADATA = "run"
+REJECTIONS_METADATA = "rejections"
+
+
+class LogWriter:
+    def __init__(self, out: IO[bytes], run_id: str, scenario_toml: str):
+        self.run_id = run_id
+        self.w = Writer(out, compression=CompressionType.ZSTD, chunk_size=4 * 1024 * 1024)
+        self.w.start(profile="", library="setfleet")
+        self.schemas = {
+            t.TYPE: self.w.register_schema(
+                name=f"setfleet.{t.TYPE}", encoding="jsonschema", data=json.dumps(t.SCHEMA).encode()
+            )
+            for t in TYPES
+        }
+        self.channels: dict[str, int] = {}
+        self.seq = 0
+        self.rank: dict[int, int] = {}
+        self.w.add_metadata(SCENARIO_METADATA, {"toml": scenario_toml})
+        self.w.add_metadata(RUN_METADATA, {"run_id": run_id})
+        self.period_ns = 0
+
+    def set_period(self, period_s: float) -> None:
+        self.period_ns = int(round(period_s * 1e9))
+
+    def write(self, rest: str, step: int, payload: bytes) -> None:
+        topic = keys.full(self.run_id, rest)
+        ch = self.channels.get(topic)
+        if ch is None:
+            kind, _ = keys.parse(rest)
+            ch = self.w.register_channel(
+                topic=topic, message_encoding="json", schema_id=self.schemas[BY_KIND[kind].TYPE]
+            )
+            self.channels[topic] = ch
+        r = self.rank.get(step, 0)
+        self.rank[step] = r + 1
+        t = step * self.period_ns + r
+        self.w.add_message(channel_id=ch, log_time=t, data=payload, publish_time=t, sequence=self.seq)
+        self.seq += 1
+
+    def flush(self) -> None:
+        """End the current chunk and push it to the file: a crash loses nothing before."""
+        self.w.flush()
+
+    def finish(self, rejections: dict[str, int] | None = None) -> None:
+        self.w.add_metadata(REJECTIONS_METADATA, {k: str(v) for k, v in sorted((rejections or {}).items())})
+        self.w.finish()
+
+
+@dataclass(frozen=True)
+class LoggedMessage:
+    topic: str
+    rest: str  # the key without setfleet/<run>/
+    kind: str  # state | detections | estimate | fused | truth
+    log_time: int
+    data: bytes
+
+    def json(self) -> dict:
+        return json.loads(self.data)
+
+
+def _rest(topic: str) -> str:
+    parts = topic.split("/", 2)
+    return parts[2] if len(parts) == 3 and parts[0] == keys.ROOT else topic
+
+
+def read_metadata(path: str | Path) -> dict[str, dict[str, str]]:
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        return {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+
+
+def iter_messages(path: str | Path) -> Iterator[LoggedMessage]:
+    """Every message in log-time order (which is step order)."""
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        for _schema, channel, message in reader.iter_messages(log_time_order=True):
+            rest = _rest(channel.topic)
+            try:
+                kind, _ = keys.parse(rest)
+            except ValueError:
+                kind = "unknown"
+            yield LoggedMessage(channel.topic, rest, kind, message.log_time, message.data)

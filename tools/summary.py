@@ -1,0 +1,57 @@
+"""``summary.json`` (ARCHITECTURE.md section 5) and the table printed after a run."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from tools.audit import AuditReport
+
+
+def build(report: AuditReport, run_id: str, wall_s: float, period_s: float, **extra) -> dict:
+    steps_done = sum(1 for p in report.phi if p is not None)
+    return {
+        "run_id": run_id,
+        "scenario": report.scenario_name,
+        "steps": report.steps,
+        "uavs": report.uavs,
+        "targets": report.targets,
+        "all_detected_step": report.all_detected_step,
+        "phi": report.phi,
+        "undetected_area": report.undetected_area,
+        "containment": report.containment(),
+        "wall_s": wall_s,
+        "realtime_factor": (steps_done * period_s / wall_s) if wall_s > 0 else None,
+        "first_detected": {str(j): k for j, k in sorted(report.first_detected.items())},
+        "contract_breaches": len(report.breaches),
+        **extra,
+    }
+
+
+def write(out_dir: Path, summary: dict) -> Path:
+    path = out_dir / "summary.json"
+    path.write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    return path
+
+
+def table(summary: dict) -> str:
+    phi = [p for p in summary["phi"] if p is not None]
+    det = summary.get("first_detected", {})
+    rows = [
+        ("scenario", summary["scenario"]),
+        ("run id", summary["run_id"]),
+        ("targets detected", f"{len(det)} of {summary['targets']}"
+         + (f" (all by step {summary['all_detected_step']})" if summary["all_detected_step"] is not None else "")),
+        ("first detections", ", ".join(f"{j}@{k}" for j, k in det.items()) or "-"),
+        ("final Phi", f"{phi[-1]:.1f}" if phi else "-"),
+        ("containment", f"{summary['containment']['checks']} checks, {summary['containment']['violations']} violations"),
+        ("wall time", f"{summary['wall_s']:.2f} s"),
+        ("steps per second", f"{len(phi) / summary['wall_s']:.1f}" if summary["wall_s"] > 0 else "-"),
+        ("realtime factor", f"{summary['realtime_factor']:.1f} x" if summary["realtime_factor"] else "-"),
+    ]
+    if "messages_published" in summary:
+        rows.append(("messages", f"{summary['messages_published']} published, {summary['messages_recorded']} recorded"))
+    if summary.get("rejected"):
+        rows.append(("rejected", ", ".join(f"{k} {v}" for k, v in sorted(summary["rejected"].items()))))
+    w = max(len(r[0]) for r in rows)
+    return "\n".join(f"{a:<{w}}  {b}" for a, b in rows)

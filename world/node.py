@@ -1,0 +1,90 @@
+"""The world as an actor: ARCHITECTURE.md section 2, steps 2 and 5.
+
+It owns the ground truth. At step k it waits for the state of every live UAV, computes
+each one's visible FoV and detections, publishes ``uav/<i>/detections`` and
+``world/truth``, then moves the targets to k+1.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from protocol import keys
+from protocol.bus import Actor, Outbox
+from protocol.messages import Detection, Detections, ProtocolError, State, Truth, decode_for_key
+from world.scenario import Scenario
+from world.sensor import SensorModel
+from world.targets import TargetMotion, detect, noise
+
+
+class WorldActor(Actor):
+    name = "world"
+
+    def __init__(self, scenario: Scenario):
+        super().__init__()
+        self.scenario = scenario
+        self.sensor = SensorModel.from_scenario(scenario)
+        self.motion = TargetMotion(scenario)
+        self.positions = self.motion.initial(scenario)
+        self.k = 0
+        self.live = set(range(scenario.uavs.count))
+        self.states: dict[int, State] = {}
+        self.finished = False
+
+    def subscriptions(self) -> list[str]:
+        return ["uav/*/state"]
+
+    def required_peers(self) -> list[str]:
+        return ["recorder"] + [f"uav/{i}" for i in range(self.scenario.uavs.count)]
+
+    @property
+    def done(self) -> bool:
+        return self.finished
+
+    def on_peer(self, name: str, alive: bool, out: Outbox) -> None:
+        if name.startswith("uav/") and not alive:
+            self.live.discard(int(name.split("/")[1]))
+            self._try_step(out)
+
+    def on_message(self, key: str, payload: bytes, out: Outbox) -> None:
+        try:
+            msg = decode_for_key(key, payload)
+        except ProtocolError as exc:
+            self.reject(key, str(exc))
+            return
+        if not isinstance(msg, State):
+            self.reject(key, f"unexpected {type(msg).__name__}")
+            return
+        if msg.uav >= self.scenario.uavs.count or msg.uav not in self.live:
+            self.reject(key, f"UAV {msg.uav} is not in the run")
+        elif msg.step != self.k or msg.uav in self.states:
+            self.reject(key, f"state of step {msg.step} while at step {self.k}")
+        else:
+            self.states[msg.uav] = msg
+            self._try_step(out)
+
+    def _try_step(self, out: Outbox) -> None:
+        if self.finished or any(i not in self.states for i in self.live):
+            return
+        k, sc = self.k, self.scenario
+        w = sc.sensor.noise_box_m
+        uavs = []
+        for i in sorted(self.states):
+            s = self.states[i]
+            if i not in self.live:
+                continue
+            fov = self.sensor.visible(s.x, s.y, s.z, s.heading)
+            dets = []
+            for j in detect(fov, self.positions):
+                y = self.positions[j] + noise(sc.seed, k, i, j, w)
+                dets.append(Detection(j, (y[0] - w[0], y[1] - w[1], y[0] + w[0], y[1] + w[1])))
+            out.publish(keys.detections(i), Detections(k, i, tuple(dets)).encode())
+            uavs.append((i, s.x, s.y, s.z, s.heading))
+        targets = tuple((j, float(p[0]), float(p[1])) for j, p in enumerate(self.positions))
+        out.publish(keys.WORLD_TRUTH, Truth(k, k * sc.period_s, targets, tuple(uavs)).encode())
+        self.states = {}
+        if k == sc.steps - 1 or not self.live:
+            self.finished = True
+            return
+        self.positions = self.motion.step(np.asarray(self.positions), k)
+        self.k += 1

@@ -1,0 +1,546 @@
+"""Scenario files (ARCHITECTURE.md section 3, a contract): loading, defaults, validation.
+
+A scenario is TOML. Built-ins ship as package data under ``world/scenarios`` and are
+named by their file stem (``paper-static``); any other argument is a path. Every
+problem is reported as one :class:`ScenarioError` naming the key and the reason, so the
+CLI can print it and exit with status 2 before anything starts.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import shapely
+import tomli_w
+from shapely.geometry import Point, Polygon, box
+
+GRAPHS = ("complete", "ring", "line", "star", "none", "explicit")
+PLANNERS = ("mpc", "lawnmower", "random", "greedy", "straight")
+CRITERIA = ("paper", "tracking")
+PERTURBATIONS = ("disk", "box")
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot run: ``key`` names the offending key."""
+
+    def __init__(self, key: str, reason: str):
+        super().__init__(f"scenario key '{key}': {reason}")
+        self.key = key
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """A convex polytope: its vertices in 3D and their ground-plane hull."""
+
+    vertices: tuple[tuple[float, float, float], ...]
+    footprint: Polygon  # convex hull of the vertices projected on z = 0
+    height: float  # largest vertex z
+
+    @property
+    def vertex_array(self) -> np.ndarray:
+        return np.asarray(self.vertices, dtype=float)
+
+
+@dataclass(frozen=True)
+class Uavs:
+    count: int
+    altitude_m: float
+    speed_mps: float
+    max_turn_rad: float
+    start: tuple[tuple[float, float, float], ...]
+
+
+@dataclass(frozen=True)
+class Sensor:
+    fov_full_angle_rad: tuple[float, float]  # across track, along track
+    noise_box_m: tuple[float, float]
+
+
+@dataclass(frozen=True)
+class Targets:
+    count: int
+    max_speed_mps: float
+    perturbation: str
+    positions: tuple[tuple[float, float], ...]
+
+
+@dataclass(frozen=True)
+class Comms:
+    graph: str
+    edges: tuple[tuple[int, int], ...]
+    range_m: float
+
+
+@dataclass(frozen=True)
+class PlannerSpec:
+    kind: str
+    horizon: int
+    headings: int
+    alpha: float
+    mu: float
+    criterion: str
+
+
+@dataclass(frozen=True)
+class Partition:
+    from_step: int
+    to_step: int
+    edges: tuple[tuple[int, int], ...]
+
+
+@dataclass(frozen=True)
+class Kill:
+    uav: int
+    at_step: int
+
+
+@dataclass(frozen=True)
+class Freeze:
+    uav: int
+    at_step: int
+    steps: int
+
+
+@dataclass(frozen=True)
+class Faults:
+    drop_probability: float
+    delay_steps: int
+    partitions: tuple[Partition, ...]
+    kills: tuple[Kill, ...]
+    freezes: tuple[Freeze, ...]
+    latency_ms: float
+    jitter_ms: float
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    steps: int
+    period_s: float
+    seed: int
+    bounds: tuple[float, float, float, float]
+    obstacles: tuple[Obstacle, ...]
+    uavs: Uavs
+    sensor: Sensor
+    targets: Targets
+    comms: Comms
+    planner: PlannerSpec
+    faults: Faults
+    data: dict = field(repr=False, compare=False)  # the resolved document
+
+    @property
+    def area(self) -> Polygon:
+        return box(*self.bounds)
+
+    @property
+    def free_space(self):
+        """The area minus every building footprint: where a target can be."""
+        blocked = shapely.union_all([o.footprint for o in self.obstacles])
+        return self.area.difference(blocked) if self.obstacles else self.area
+
+    def to_toml(self) -> str:
+        """The resolved scenario, every default and drawn position written out."""
+        return tomli_w.dumps(self.data)
+
+
+# --- the schema: for each section, key -> (kind, default). ``REQUIRED`` has no default.
+REQUIRED = object()
+_TOP = {"name": ("str", "unnamed"), "steps": ("int", 100), "period_s": ("float", 1.0), "seed": ("int", 1)}
+_SECTIONS: dict[str, dict[str, tuple[str, Any]]] = {
+    "area": {"bounds": ("floats4", [0.0, 0.0, 500.0, 500.0])},
+    "uavs": {
+        "count": ("int", 3),
+        "altitude_m": ("float", 100.0),
+        "speed_mps": ("float", 15.0),
+        "max_turn_rad": ("float", math.pi / 4),
+        "start": ("points3", None),
+    },
+    "sensor": {"fov_full_angle_rad": ("floats2", [math.pi / 4, math.pi / 4]), "noise_box_m": ("floats2", [10.0, 10.0])},
+    "targets": {
+        "count": ("int", 6),
+        "max_speed_mps": ("float", 0.0),
+        "perturbation": ("str", "disk"),
+        "positions": ("points2", None),
+    },
+    "comms": {"graph": ("str", "complete"), "edges": ("edges", []), "range_m": ("float", 0.0)},
+    "planner": {
+        "kind": ("str", "lawnmower"),
+        "horizon": ("int", 2),
+        "headings": ("int", 5),
+        "alpha": ("float", 1.0),
+        "mu": ("float", 0.1),
+        "criterion": ("str", "tracking"),
+    },
+    "faults": {
+        "drop_probability": ("float", 0.0),
+        "delay_steps": ("int", 0),
+        "partitions": ("tables", []),
+        "kills": ("tables", []),
+        "freezes": ("tables", []),
+        "latency_ms": ("float", 0.0),
+        "jitter_ms": ("float", 0.0),
+    },
+}
+_OBSTACLE_KEYS = {"footprint", "height", "vertices"}
+
+
+def builtin_names() -> list[str]:
+    files = resources.files("world") / "scenarios"
+    return sorted(p.name[: -len(".toml")] for p in files.iterdir() if p.name.endswith(".toml"))
+
+
+def builtin_text(name: str) -> str:
+    return (resources.files("world") / "scenarios" / f"{name}.toml").read_text(encoding="utf-8")
+
+
+def load_scenario(spec: str | Path) -> Scenario:
+    """A built-in name or a path to a TOML file."""
+    spec_s = str(spec)
+    if spec_s in builtin_names():
+        return parse_scenario(builtin_text(spec_s), source=spec_s)
+    path = Path(spec_s)
+    if not path.is_file():
+        raise ScenarioError("<file>", f"'{spec_s}' is neither a built-in ({', '.join(builtin_names())}) nor a file")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError("<file>", f"cannot read '{spec_s}': {exc}") from exc
+    return parse_scenario(text, source=spec_s)
+
+
+def parse_scenario(text: str, source: str = "<text>") -> Scenario:
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError("<toml>", f"{source} is not valid TOML: {exc}") from exc
+    return from_dict(doc)
+
+
+def _check_kind(key: str, value: Any, kind: str) -> Any:
+    def num(v: Any, k: str) -> float:
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ScenarioError(k, f"expected a number, got {type(v).__name__} {v!r}")
+        if not math.isfinite(v):
+            raise ScenarioError(k, f"must be finite, got {v!r}")
+        return float(v)
+
+    def points(v: Any, dim: int) -> list[list[float]]:
+        if not isinstance(v, list):
+            raise ScenarioError(key, f"expected a list of [{'x, y' if dim == 2 else 'x, y, heading'}], got {v!r}")
+        out = []
+        for n, p in enumerate(v):
+            if not isinstance(p, list) or len(p) != dim:
+                raise ScenarioError(f"{key}[{n}]", f"expected {dim} numbers, got {p!r}")
+            out.append([num(c, f"{key}[{n}]") for c in p])
+        return out
+
+    if kind == "str":
+        if not isinstance(value, str):
+            raise ScenarioError(key, f"expected a string, got {value!r}")
+        return value
+    if kind == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ScenarioError(key, f"expected an integer, got {value!r}")
+        return value
+    if kind == "float":
+        return num(value, key)
+    if kind in ("floats2", "floats4"):
+        n = int(kind[-1])
+        if not isinstance(value, list) or len(value) != n:
+            raise ScenarioError(key, f"expected a list of {n} numbers, got {value!r}")
+        return [num(v, key) for v in value]
+    if kind == "points2":
+        return points(value, 2)
+    if kind == "points3":
+        return points(value, 3)
+    if kind == "edges":
+        if not isinstance(value, list):
+            raise ScenarioError(key, f"expected a list of [i, j] pairs, got {value!r}")
+        out = []
+        for n, e in enumerate(value):
+            if not (isinstance(e, list) and len(e) == 2 and all(isinstance(x, int) and not isinstance(x, bool) for x in e)):
+                raise ScenarioError(f"{key}[{n}]", f"expected a pair of UAV ids [i, j], got {e!r}")
+            out.append(list(e))
+        return out
+    if kind == "tables":
+        if not isinstance(value, list) or not all(isinstance(t, dict) for t in value):
+            raise ScenarioError(key, f"expected a list of tables, got {value!r}")
+        return value
+    raise AssertionError(kind)
+
+
+def _resolve(doc: dict) -> dict:
+    """Type-check every key and fill in defaults; unknown keys are refused."""
+    if not isinstance(doc, dict):
+        raise ScenarioError("<toml>", "the document must be a table")
+    known = set(_TOP) | set(_SECTIONS) | {"obstacles"}
+    for key in doc:
+        if key not in known:
+            raise ScenarioError(key, f"unknown key (known: {', '.join(sorted(known))})")
+    out: dict[str, Any] = {}
+    for key, (kind, default) in _TOP.items():
+        out[key] = _check_kind(key, doc[key], kind) if key in doc else default
+    for section, keys in _SECTIONS.items():
+        given = doc.get(section, {})
+        if not isinstance(given, dict):
+            raise ScenarioError(section, "expected a table")
+        for key in given:
+            if key not in keys:
+                raise ScenarioError(f"{section}.{key}", f"unknown key (known: {', '.join(keys)})")
+        out[section] = {
+            key: (_check_kind(f"{section}.{key}", given[key], kind) if key in given else default)
+            for key, (kind, default) in keys.items()
+        }
+    obstacles = doc.get("obstacles", [])
+    if not isinstance(obstacles, list) or not all(isinstance(o, dict) for o in obstacles):
+        raise ScenarioError("obstacles", "expected an array of tables [[obstacles]]")
+    out["obstacles"] = []
+    for n, o in enumerate(obstacles):
+        key = f"obstacles[{n}]"
+        for k in o:
+            if k not in _OBSTACLE_KEYS:
+                raise ScenarioError(f"{key}.{k}", "unknown key (known: footprint, height, vertices)")
+        if "vertices" in o:
+            if "footprint" in o or "height" in o:
+                raise ScenarioError(key, "give either vertices, or footprint and height, not both")
+            out["obstacles"].append({"vertices": _check_kind(f"{key}.vertices", o["vertices"], "points3")})
+        elif "footprint" in o and "height" in o:
+            out["obstacles"].append(
+                {
+                    "footprint": _check_kind(f"{key}.footprint", o["footprint"], "points2"),
+                    "height": _check_kind(f"{key}.height", o["height"], "float"),
+                }
+            )
+        else:
+            raise ScenarioError(key, "needs footprint and height, or vertices")
+    return out
+
+
+def _obstacle(key: str, spec: dict) -> Obstacle:
+    if "vertices" in spec:
+        pts = np.asarray(spec["vertices"], dtype=float)
+        if len(pts) < 4:
+            raise ScenarioError(f"{key}.vertices", "a polytope needs at least 4 vertices")
+        if np.any(pts[:, 2] < 0):
+            raise ScenarioError(f"{key}.vertices", "vertices must be at or above the ground (z >= 0)")
+    else:
+        fp = spec["footprint"]
+        height = spec["height"]
+        if height <= 0:
+            raise ScenarioError(f"{key}.height", f"must be > 0, got {height}")
+        if len(fp) < 3:
+            raise ScenarioError(f"{key}.footprint", "needs at least 3 corners")
+        poly = Polygon(fp)
+        if not poly.is_valid or poly.area <= 0:
+            raise ScenarioError(f"{key}.footprint", "is not a simple polygon with positive area")
+        hull = poly.convex_hull
+        if not math.isclose(hull.area, poly.area, rel_tol=1e-9, abs_tol=1e-9):
+            raise ScenarioError(f"{key}.footprint", "is not convex (obstacles must be convex polytopes)")
+        pts = np.array([[x, y, z] for z in (0.0, height) for x, y in fp], dtype=float)
+    hull2 = shapely.MultiPoint(pts[:, :2]).convex_hull
+    if not isinstance(hull2, Polygon) or hull2.area <= 0:
+        raise ScenarioError(key, "the polytope has no ground footprint with positive area")
+    return Obstacle(tuple(map(tuple, pts.tolist())), shapely.normalize(hull2), float(pts[:, 2].max()))
+
+
+def _neighbour_pairs(graph: str, n: int, edges: list[list[int]]) -> None:
+    for e_n, (i, j) in enumerate(edges):
+        for u in (i, j):
+            if not 0 <= u < n:
+                raise ScenarioError(f"comms.edges[{e_n}]", f"names UAV {u}, but uavs.count = {n}")
+        if i == j:
+            raise ScenarioError(f"comms.edges[{e_n}]", "an edge joins two different UAVs")
+
+
+def from_dict(doc: dict) -> Scenario:
+    d = _resolve(doc)
+    if d["steps"] < 1:
+        raise ScenarioError("steps", f"must be >= 1, got {d['steps']}")
+    if d["period_s"] <= 0:
+        raise ScenarioError("period_s", f"must be > 0, got {d['period_s']}")
+    xmin, ymin, xmax, ymax = d["area"]["bounds"]
+    if not (xmax > xmin and ymax > ymin):
+        raise ScenarioError("area.bounds", "needs xmin < xmax and ymin < ymax")
+    area = box(xmin, ymin, xmax, ymax)
+    obstacles = tuple(_obstacle(f"obstacles[{n}]", o) for n, o in enumerate(d["obstacles"]))
+    for n, o in enumerate(obstacles):
+        if not area.covers(o.footprint):
+            raise ScenarioError(f"obstacles[{n}]", "lies (partly) outside area.bounds")
+
+    u = d["uavs"]
+    if u["count"] < 1:
+        raise ScenarioError("uavs.count", f"must be >= 1, got {u['count']}")
+    for key in ("altitude_m", "speed_mps"):
+        if u[key] <= 0:
+            raise ScenarioError(f"uavs.{key}", f"must be > 0, got {u[key]}")
+    if not 0 < u["max_turn_rad"] <= math.pi:
+        raise ScenarioError("uavs.max_turn_rad", f"must be in (0, pi], got {u['max_turn_rad']}")
+    if u["start"] is None:
+        # Default: spread along the bottom edge, heading north.
+        n = u["count"]
+        u["start"] = [
+            [xmin + (xmax - xmin) * (i + 0.5) / n, ymin + 0.04 * (ymax - ymin), math.pi / 2] for i in range(n)
+        ]
+    if len(u["start"]) != u["count"]:
+        raise ScenarioError("uavs.start", f"has {len(u['start'])} entries, but uavs.count = {u['count']}")
+    for n, (x, y, _) in enumerate(u["start"]):
+        if not area.covers(Point(x, y)):
+            raise ScenarioError(f"uavs.start[{n}]", f"({x}, {y}) is outside area.bounds")
+        for m, o in enumerate(obstacles):
+            if o.height >= u["altitude_m"] and o.footprint.covers(Point(x, y)):
+                raise ScenarioError(f"uavs.start[{n}]", f"({x}, {y}) is inside obstacles[{m}] at the flight altitude")
+
+    s = d["sensor"]
+    for a in s["fov_full_angle_rad"]:
+        if not 0 < a < math.pi:
+            raise ScenarioError("sensor.fov_full_angle_rad", f"each angle must be in (0, pi), got {a}")
+    for w in s["noise_box_m"]:
+        if w < 0:
+            raise ScenarioError("sensor.noise_box_m", f"must be >= 0, got {w}")
+
+    t = d["targets"]
+    if t["count"] < 0:
+        raise ScenarioError("targets.count", f"must be >= 0, got {t['count']}")
+    if t["max_speed_mps"] < 0:
+        raise ScenarioError("targets.max_speed_mps", f"must be >= 0, got {t['max_speed_mps']}")
+    if t["perturbation"] not in PERTURBATIONS:
+        raise ScenarioError("targets.perturbation", f"must be one of {', '.join(PERTURBATIONS)}, got {t['perturbation']!r}")
+    free = area.difference(shapely.union_all([o.footprint for o in obstacles])) if obstacles else area
+    if t["positions"] is None:
+        t["positions"] = _draw_positions(free, t["count"], d["seed"])
+    if len(t["positions"]) != t["count"]:
+        raise ScenarioError("targets.positions", f"has {len(t['positions'])} entries, but targets.count = {t['count']}")
+    for n, (x, y) in enumerate(t["positions"]):
+        if not area.covers(Point(x, y)):
+            raise ScenarioError(f"targets.positions[{n}]", f"({x}, {y}) is outside area.bounds")
+        for m, o in enumerate(obstacles):
+            if o.footprint.intersects(Point(x, y)):
+                raise ScenarioError(f"targets.positions[{n}]", f"({x}, {y}) is inside obstacles[{m}]")
+
+    c = d["comms"]
+    if c["graph"] not in GRAPHS:
+        raise ScenarioError("comms.graph", f"must be one of {', '.join(GRAPHS)}, got {c['graph']!r}")
+    _neighbour_pairs(c["graph"], u["count"], c["edges"])
+    if c["edges"] and c["graph"] != "explicit":
+        raise ScenarioError("comms.edges", f"only used with graph = \"explicit\" (graph is {c['graph']!r})")
+    if c["range_m"] < 0:
+        raise ScenarioError("comms.range_m", f"must be >= 0, got {c['range_m']}")
+
+    p = d["planner"]
+    if p["kind"] not in PLANNERS:
+        raise ScenarioError("planner.kind", f"must be one of {', '.join(PLANNERS)}, got {p['kind']!r}")
+    if p["criterion"] not in CRITERIA:
+        raise ScenarioError("planner.criterion", f"must be one of {', '.join(CRITERIA)}, got {p['criterion']!r}")
+    if p["horizon"] < 1:
+        raise ScenarioError("planner.horizon", f"must be >= 1, got {p['horizon']}")
+    if p["headings"] < 1:
+        raise ScenarioError("planner.headings", f"must be >= 1, got {p['headings']}")
+    for key in ("alpha", "mu"):
+        if p[key] < 0:
+            raise ScenarioError(f"planner.{key}", f"must be >= 0, got {p[key]}")
+
+    f = d["faults"]
+    if not 0 <= f["drop_probability"] <= 1:
+        raise ScenarioError("faults.drop_probability", f"must be in [0, 1], got {f['drop_probability']}")
+    if f["delay_steps"] < 0:
+        raise ScenarioError("faults.delay_steps", f"must be >= 0, got {f['delay_steps']}")
+    for key in ("latency_ms", "jitter_ms"):
+        if f[key] < 0:
+            raise ScenarioError(f"faults.{key}", f"must be >= 0, got {f[key]}")
+    partitions = tuple(_partition(n, p_, u["count"]) for n, p_ in enumerate(f["partitions"]))
+    kills = tuple(_uav_event("kills", n, k, u["count"], ("uav", "at_step")) for n, k in enumerate(f["kills"]))
+    freezes = tuple(
+        _uav_event("freezes", n, k, u["count"], ("uav", "at_step", "steps")) for n, k in enumerate(f["freezes"])
+    )
+
+    return Scenario(
+        name=d["name"],
+        steps=d["steps"],
+        period_s=d["period_s"],
+        seed=d["seed"],
+        bounds=(xmin, ymin, xmax, ymax),
+        obstacles=obstacles,
+        uavs=Uavs(u["count"], u["altitude_m"], u["speed_mps"], u["max_turn_rad"], tuple(map(tuple, u["start"]))),
+        sensor=Sensor(tuple(s["fov_full_angle_rad"]), tuple(s["noise_box_m"])),
+        targets=Targets(t["count"], t["max_speed_mps"], t["perturbation"], tuple(map(tuple, t["positions"]))),
+        comms=Comms(c["graph"], tuple(map(tuple, c["edges"])), c["range_m"]),
+        planner=PlannerSpec(p["kind"], p["horizon"], p["headings"], p["alpha"], p["mu"], p["criterion"]),
+        faults=Faults(
+            f["drop_probability"], f["delay_steps"], partitions, kills, freezes, f["latency_ms"], f["jitter_ms"]
+        ),
+        data=d,
+    )
+
+
+def _int_field(key: str, table: dict, name: str) -> int:
+    if name not in table:
+        raise ScenarioError(f"{key}.{name}", "is missing")
+    v = table[name]
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise ScenarioError(f"{key}.{name}", f"expected an integer, got {v!r}")
+    return v
+
+
+def _partition(n: int, table: dict, count: int) -> Partition:
+    key = f"faults.partitions[{n}]"
+    for k in table:
+        if k not in ("from_step", "to_step", "edges"):
+            raise ScenarioError(f"{key}.{k}", "unknown key (known: from_step, to_step, edges)")
+    a, b = _int_field(key, table, "from_step"), _int_field(key, table, "to_step")
+    if b < a:
+        raise ScenarioError(key, f"to_step ({b}) is before from_step ({a})")
+    edges = _check_kind(f"{key}.edges", table.get("edges", []), "edges")
+    _neighbour_pairs("explicit", count, edges)
+    return Partition(a, b, tuple(map(tuple, edges)))
+
+
+def _uav_event(section: str, n: int, table: dict, count: int, names: tuple[str, ...]):
+    key = f"faults.{section}[{n}]"
+    for k in table:
+        if k not in names:
+            raise ScenarioError(f"{key}.{k}", f"unknown key (known: {', '.join(names)})")
+    vals = [_int_field(key, table, name) for name in names]
+    if not 0 <= vals[0] < count:
+        raise ScenarioError(f"{key}.uav", f"names UAV {vals[0]}, but uavs.count = {count}")
+    if any(v < 0 for v in vals[1:]):
+        raise ScenarioError(key, "steps must be >= 0")
+    return Kill(*vals) if section == "kills" else Freeze(*vals)
+
+
+def _draw_positions(free, count: int, seed: int) -> list[list[float]]:
+    """Target positions drawn uniformly in free space, reproducible from the seed."""
+    rng = np.random.default_rng([seed, 0x7A6])
+    xmin, ymin, xmax, ymax = free.bounds
+    shapely.prepare(free)
+    out: list[list[float]] = []
+    while len(out) < count:
+        x, y = rng.uniform(xmin, xmax), rng.uniform(ymin, ymax)
+        if free.contains(Point(x, y)):
+            out.append([round(float(x), 3), round(float(y), 3)])
+    return out
+
+
+def with_overrides(scenario: Scenario, **changes: Any) -> Scenario:
+    """The scenario with some keys replaced, validated again.
+
+    Keys are dotted (``planner.kind``) or top-level (``seed``); None values are ignored.
+    """
+    import copy
+
+    doc = copy.deepcopy(scenario.data)
+    for dotted, value in changes.items():
+        if value is None:
+            continue
+        parts = dotted.split(".")
+        node = doc
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+        node[parts[-1]] = value
+    return from_dict(doc)

@@ -1,0 +1,130 @@
+"""The camera and what it can see (paper section 3).
+
+The field of view is a pyramid: the conical combination of four edge vectors (eq 14),
+turned by the UAV's heading. Its trace on the ground plane z = 0 is the footprint. A
+convex obstacle lit by the UAV as a point light source casts the shadow of eq 15: the
+convex hull of its vertices centrally projected on the ground (Blinn 1988). What the
+camera sees is the footprint within the area, minus every shadow.
+
+Pure functions of immutable values; shared by the world (which detects with them) and
+by the agents (which use the same map, never the truth).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from shapely.geometry import MultiPoint, Polygon
+from shapely.geometry.base import BaseGeometry
+
+from world.scenario import Obstacle, Scenario
+
+# A vertex this close (relative) to the UAV's altitude, or above it, projects to
+# infinity: the shadow is then bounded from outside by the cone of the footprint.
+_TALL_REL = 1e-6
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A downward camera with full opening angles across and along track."""
+
+    across_rad: float
+    along_rad: float
+
+    @classmethod
+    def from_scenario(cls, scenario: Scenario) -> Camera:
+        a, b = scenario.sensor.fov_full_angle_rad
+        return cls(a, b)
+
+    def edge_vectors(self, heading: float) -> np.ndarray:
+        """The four edge vectors of eq 14 in the world frame, shape (4, 3).
+
+        The body frame has x forward (along track), y to the left, z up; the
+        camera looks down the -z axis.
+        """
+        ta, tb = math.tan(self.across_rad / 2), math.tan(self.along_rad / 2)
+        body = np.array([[tb, ta, -1.0], [-tb, ta, -1.0], [-tb, -ta, -1.0], [tb, -ta, -1.0]])
+        c, s = math.cos(heading), math.sin(heading)
+        rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        return body @ rot.T
+
+    def swath_m(self, altitude: float) -> float:
+        """Width of the footprint across track."""
+        return 2 * altitude * math.tan(self.across_rad / 2)
+
+    def footprint(self, x: float, y: float, z: float, heading: float) -> Polygon:
+        """Intersection of the pyramid with the ground plane (z = 0)."""
+        if z <= 0:
+            return Polygon()
+        e = self.edge_vectors(heading)
+        t = z / -e[:, 2]  # ray parameter reaching z = 0
+        pts = np.column_stack([x + t * e[:, 0], y + t * e[:, 1]])
+        return Polygon(pts)
+
+
+def shadow(obstacle: Obstacle, x: float, y: float, z: float, reach: float) -> Polygon:
+    """Ground shadow of a convex obstacle for a point light at (x, y, z) (eq 15).
+
+    ``reach`` is a distance past which nothing matters (the area's diagonal): a
+    building as tall as the UAV or taller casts a shadow to infinity, cut there.
+    """
+    v = obstacle.vertex_array
+    if np.any(v[:, 2] >= z * (1 - _TALL_REL)):
+        # Every ground point whose segment to the UAV meets the polytope lies on a ray
+        # from the UAV's ground point through the footprint, beyond it: the cone of the
+        # footprint seen from (x, y). An outer bound of the shadow, exact for a prism.
+        u = np.array([x, y])
+        fp = np.asarray(obstacle.footprint.exterior.coords)[:-1]
+        if obstacle.footprint.covers(shapely.Point(x, y)):
+            return shapely.box(x - reach, y - reach, x + reach, y + reach)
+        d = fp - u
+        dist = np.linalg.norm(d, axis=1)
+        far = u + d * (reach / np.maximum(dist.min(), 1e-9) + 1.0)
+        return MultiPoint(np.vstack([fp, far])).convex_hull
+    # alpha from (15) with z3 = 0: the line from the vertex through the UAV meets the
+    # ground beyond the vertex, away from the UAV.
+    alpha = -v[:, 2] / (z - v[:, 2])
+    proj = v[:, :2] + alpha[:, None] * (np.array([x, y]) - v[:, :2])
+    return MultiPoint(proj).convex_hull
+
+
+@dataclass(frozen=True)
+class SensorModel:
+    """Everything needed to compute a visible field of view: map and camera."""
+
+    camera: Camera
+    area: Polygon
+    obstacles: tuple[Obstacle, ...]
+    reach: float
+
+    @classmethod
+    def from_scenario(cls, scenario: Scenario) -> SensorModel:
+        xmin, ymin, xmax, ymax = scenario.bounds
+        reach = 2.0 * math.hypot(xmax - xmin, ymax - ymin)
+        return cls(Camera.from_scenario(scenario), scenario.area, scenario.obstacles, reach)
+
+    def footprint(self, x: float, y: float, z: float, heading: float) -> Polygon:
+        return self.camera.footprint(x, y, z, heading)
+
+    def shadows(self, x: float, y: float, z: float, heading: float) -> list[BaseGeometry]:
+        """The shadows that fall on the footprint (only those: others do not matter)."""
+        fp = self.footprint(x, y, z, heading)
+        out = []
+        for o in self.obstacles:
+            # A shadow starts at the footprint of its obstacle and goes away from the
+            # UAV; a cheap bounding test first.
+            s = shadow(o, x, y, z, self.reach)
+            if s.intersects(fp):
+                out.append(s)
+        return out
+
+    def visible(self, x: float, y: float, z: float, heading: float) -> BaseGeometry:
+        """The visible FoV: footprint within the area minus every shadow."""
+        fp = self.footprint(x, y, z, heading).intersection(self.area)
+        shadows = self.shadows(x, y, z, heading)
+        if not shadows:
+            return fp
+        return fp.difference(shapely.union_all(shadows))
