@@ -1,5 +1,4 @@
 import os
 
-# Rerun must never phone home from a test.
-os.environ.setdefault("RERUN", "off")
-os.environ.setdefault("RERUN_DISABLE_ANALYTICS", "1")
+# No analytics from tests (the Rerun helper checks the exact switch of the pinned version).
+os.environ.setdefault("RERUN_ANALYTICS", "0")
