@@ -50,6 +50,9 @@ class Actor(ABC):
     def on_peer(self, name: str, alive: bool, out: Outbox) -> None:
         """A process's liveliness changed."""
 
+    def on_tick(self, now_s: float, out: Outbox) -> None:
+        """Wall-clock time passes (real transports only; never in lockstep logic)."""
+
     @property
     @abstractmethod
     def done(self) -> bool: ...

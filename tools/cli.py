@@ -31,6 +31,7 @@ def add_zenoh_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="Zenoh endpoint to listen on (repeatable)")
     p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="Zenoh endpoint to connect to (repeatable)")
     p.add_argument("--config", metavar="FILE", help="a Zenoh JSON5 configuration file, applied first")
+    p.add_argument("--mode", choices=["peer", "client"], help="Zenoh mode of every process (default peer; client: through --connect routers)")
     p.add_argument("--run-id", metavar="ID", help="the run id: keys are setfleet/<ID>/... (default: random)")
 
 

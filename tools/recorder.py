@@ -17,18 +17,26 @@ from tools.mcaplog import LogWriter
 from world.scenario import Scenario
 
 
+WORLD_GONE_GRACE_S = 5.0
+
+
 class RecorderActor(Actor):
     name = "recorder"
 
     def __init__(self, scenario: Scenario, run_id: str, out: IO[bytes], on_message: Callable[[str, Message], None] | None = None):
         super().__init__()
         self.scenario = scenario
+        self.out = out
         self.log = LogWriter(out, run_id, scenario.to_toml())
         self.log.set_period(scenario.period_s)
         self.live = set(range(scenario.uavs.count))
         self.last_fused: set[int] = set()
         self.truth_done = False
         self.world_gone = False
+        self.world_gone_at: float | None = None
+        self.now: float | None = None  # wall clock, from on_tick; only to stop waiting
+        self.quiet_since: float | None = None
+        self.timed_out = False
         self.step = -1
         self.recorded = 0
         self.tap = on_message  # e.g. the live Rerun mapping
@@ -39,9 +47,15 @@ class RecorderActor(Actor):
 
     @property
     def done(self) -> bool:
-        if self.world_gone:
-            return True
-        return self.truth_done and all(i in self.last_fused for i in self.live)
+        return self.timed_out or (self.truth_done and all(i in self.last_fused for i in self.live))
+
+    def on_tick(self, now_s: float, out: Outbox) -> None:
+        # Without the world nothing more can come: stop after a quiet spell.
+        self.now = now_s
+        if self.world_gone and self.world_gone_at is None:
+            self.world_gone_at = now_s
+        if self.world_gone_at is not None and now_s - max(self.world_gone_at, self.quiet_since or 0) > WORLD_GONE_GRACE_S:
+            self.timed_out = True
 
     def on_peer(self, name: str, alive: bool, out: Outbox) -> None:
         if alive:
@@ -62,6 +76,7 @@ class RecorderActor(Actor):
                 self.log.flush()
             self.step = msg.step
         self.log.write(key, msg.step, payload)
+        self.quiet_since = self.now
         self.recorded += 1
         last = self.scenario.steps - 1
         kind, uav = keys.parse(key)
@@ -76,3 +91,32 @@ class RecorderActor(Actor):
         if not self.closed:
             self.closed = True
             self.log.finish(dict(self.rejected))
+            self.out.flush()
+
+    def stats(self) -> dict:
+        return {"recorded": self.recorded, "last_step": self.step}
+
+
+def _flags(ap) -> None:
+    ap.add_argument("--out", required=True, help="folder for log.mcap")
+
+
+def _make(scenario: Scenario, args) -> RecorderActor:
+    from pathlib import Path
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    f = open(out / "log.mcap", "wb")
+    return RecorderActor(scenario, args.run_id, f)
+
+
+def _finish(actor: RecorderActor) -> None:
+    actor.close()
+
+
+if __name__ == "__main__":
+    import sys
+
+    from protocol.node_main import main
+
+    sys.exit(main("recorder", _make, _flags, _finish))

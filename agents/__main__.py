@@ -1,0 +1,14 @@
+"""``python -m agents --uav I``: one UAV process."""
+
+import sys
+
+from agents.node import UavActor
+from protocol.node_main import main
+
+
+def _flags(ap):
+    ap.add_argument("--uav", type=int, required=True, help="this UAV's id")
+
+
+if __name__ == "__main__":
+    sys.exit(main("uav", lambda sc, args: UavActor(sc, args.uav), _flags))

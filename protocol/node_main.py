@@ -1,0 +1,73 @@
+"""The shell every process shares: flags, a Zenoh bus for one actor, a stats file.
+
+``python -m world``, ``python -m agents --uav I`` and ``python -m tools.recorder`` all
+come through :func:`main`: they take ``--scenario`` (a built-in name or a TOML file),
+``--run-id`` and the Zenoh flags ``--listen --connect --config``, and write their
+counters to ``--stats FILE`` (JSON) when they end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+from typing import Callable
+
+from protocol.bus import Actor
+from protocol.zenoh_bus import ZenohBus, ZenohOptions, run_key
+from world.scenario import Scenario, ScenarioError, load_scenario
+
+
+def add_common_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", required=True, help="a built-in scenario name or a TOML file")
+    p.add_argument("--run-id", required=True, help="keys are setfleet/<ID>/...")
+    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT")
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT")
+    p.add_argument("--config", metavar="FILE", help="a Zenoh JSON5 configuration file")
+    p.add_argument("--mode", choices=["peer", "client"], help="Zenoh mode (default: the config's, else peer)")
+    p.add_argument("--stats", metavar="FILE", help="write counters here as JSON at the end")
+    p.add_argument("--startup-timeout", type=float, default=30.0, help="seconds to wait for the peers")
+    p.add_argument("-v", "--verbose", action="store_true")
+
+
+def main(prog: str, make_actor: Callable[[Scenario, argparse.Namespace], Actor],
+         extra_flags: Callable[[argparse.ArgumentParser], None] | None = None,
+         finish: Callable[[Actor], None] | None = None, argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog=prog)
+    add_common_flags(ap)
+    if extra_flags:
+        extra_flags(ap)
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format=f"%(asctime)s {prog} %(levelname)s: %(message)s")
+    try:
+        scenario = load_scenario(args.scenario)
+    except ScenarioError as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 2
+    actor = make_actor(scenario, args)
+    opts = ZenohOptions(args.listen, args.connect, args.config, args.mode)
+    bus = ZenohBus(actor, args.run_id, opts, run_key(), args.startup_timeout)
+    bus.install_signal_handlers()
+    t0 = time.monotonic()
+    try:
+        bus.run()
+    finally:
+        if finish is not None:
+            finish(actor)
+        if args.stats:
+            stats = {
+                "name": actor.name,
+                "published": actor.published,
+                "rejected": dict(actor.rejected),
+                "unauthenticated": bus.unauthenticated,
+                "done": actor.done,
+                "wall_s": time.monotonic() - t0,
+                "startup_s": (bus.started_at - t0) if bus.started_at else None,
+                **getattr(actor, "stats", lambda: {})(),
+            }
+            Path(args.stats).write_text(json.dumps(stats), encoding="utf-8")
+    return 0 if actor.done else 3

@@ -1,0 +1,203 @@
+"""The actors' bus over a Zenoh session: one process, one actor.
+
+Embedded default: peer mode on loopback, multicast scouting off, explicit endpoints,
+no router or daemon to install. Each process listens on its own endpoint and connects
+to the hub's (the world's); gossip then links the peers directly. ``--config`` (a Zenoh
+JSON5 file) comes first and ``--listen``/``--connect`` on top, so a fleet can span
+machines through Zenoh routers.
+
+Zenoh callbacks only enqueue; the actor runs on the main thread. Every payload is
+signed with the run key (HMAC-SHA256 of key and payload, in the Zenoh attachment)
+when one is given; a receiver with a key refuses unsigned or wrongly signed messages.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import json
+import logging
+import os
+import queue
+import signal
+import threading
+import time
+from dataclasses import dataclass, field
+
+import zenoh
+
+from protocol import keys
+from protocol.bus import Actor
+
+log = logging.getLogger(__name__)
+
+RUN_KEY_ENV = "SETFLEET_RUN_KEY"
+STARTUP_TIMEOUT_S = 30.0
+LEASE_MS = 3000  # a frozen or unreachable peer is declared dead after this
+# Zenoh orders data and liveliness on different priorities: a token's undeclaration can
+# overtake the last puts. A finished actor keeps its session this long before leaving.
+LINGER_S = 0.3
+
+
+@dataclass
+class ZenohOptions:
+    listen: list[str] = field(default_factory=list)
+    connect: list[str] = field(default_factory=list)
+    config: str | None = None
+    mode: str | None = None  # peer | client | router; None: the config's, else peer
+
+    @classmethod
+    def from_args(cls, args) -> ZenohOptions:
+        return cls(list(args.listen or []), list(args.connect or []), getattr(args, "config", None))
+
+
+def session_config(opts: ZenohOptions) -> zenoh.Config:
+    conf = zenoh.Config.from_file(opts.config) if opts.config else zenoh.Config()
+    if opts.mode:
+        conf.insert_json5("mode", json.dumps(opts.mode))
+    elif not opts.config:
+        conf.insert_json5("mode", '"peer"')
+    if not opts.config:
+        # Loopback by default: nothing is discovered by multicast, nothing leaves the host.
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        conf.insert_json5("transport/link/tx/lease", str(LEASE_MS))
+        conf.insert_json5("connect/retry", '{"period_init_ms": 50, "period_max_ms": 500, "period_increase_factor": 2}')
+        conf.insert_json5("listen/endpoints", json.dumps(opts.listen or ["tcp/127.0.0.1:0"]))
+    elif opts.listen:
+        conf.insert_json5("listen/endpoints", json.dumps(opts.listen))
+    if opts.connect:
+        conf.insert_json5("connect/endpoints", json.dumps(opts.connect))
+    return conf
+
+
+def run_key() -> bytes | None:
+    k = os.environ.get(RUN_KEY_ENV)
+    return bytes.fromhex(k) if k else None
+
+
+def sign(secret: bytes, full_key: str, payload: bytes) -> bytes:
+    return hmac.new(secret, full_key.encode() + b"\0" + payload, hashlib.sha256).digest()
+
+
+class ZenohBus:
+    """Runs one actor over a Zenoh session until it is done or told to stop."""
+
+    def __init__(self, actor: Actor, run_id: str, opts: ZenohOptions, secret: bytes | None = None,
+                 startup_timeout_s: float = STARTUP_TIMEOUT_S):
+        self.actor = actor
+        self.run_id = keys.check_run_id(run_id)
+        self.opts = opts
+        self.secret = secret
+        self.startup_timeout_s = startup_timeout_s
+        self.inbox: queue.Queue = queue.Queue()
+        self.stop = threading.Event()
+        self.alive: set[str] = set()
+        self.publishers: dict[str, zenoh.Publisher] = {}
+        self.session: zenoh.Session | None = None
+        self.unauthenticated = 0
+        self.started_at: float | None = None
+
+    # --- callbacks: enqueue only ----------------------------------------------------
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        att = sample.attachment
+        self.inbox.put(("msg", str(sample.key_expr), sample.payload.to_bytes(), att.to_bytes() if att is not None else None))
+
+    def _on_liveliness(self, sample: zenoh.Sample) -> None:
+        self.inbox.put(("peer", str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT, None))
+
+    # --- the outbox -------------------------------------------------------------------
+    def publish(self, rest: str, payload: bytes) -> None:
+        full = keys.full(self.run_id, rest)
+        pub = self.publishers.get(full)
+        if pub is None:
+            pub = self.session.declare_publisher(
+                full, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE
+            )
+            self.publishers[full] = pub
+        att = sign(self.secret, full, payload) if self.secret else None
+        pub.put(payload, attachment=att)
+        self.actor.published += 1
+
+    # --- the loop -----------------------------------------------------------------------
+    def install_signal_handlers(self) -> None:
+        def handler(signum, frame):
+            self.stop.set()
+
+        signal.signal(signal.SIGINT, handler)
+        signal.signal(signal.SIGTERM, handler)
+
+    def run(self) -> None:
+        prefix = keys.prefix(self.run_id)
+        with zenoh.open(session_config(self.opts)) as session:
+            self.session = session
+            subs = [session.declare_subscriber(f"{prefix}/{p}", self._on_sample) for p in self.actor.subscriptions()]
+            live_sub = session.liveliness().declare_subscriber(f"{prefix}/alive/**", self._on_liveliness, history=True)
+            # The token comes after the subscribers: whoever sees it can already reach us.
+            token = session.liveliness().declare_token(keys.full(self.run_id, keys.alive(self.actor.name)))
+            try:
+                self._loop()
+            finally:
+                token.undeclare()
+                live_sub.undeclare()
+                for s in subs:
+                    s.undeclare()
+                self.session = None
+
+    def _loop(self) -> None:
+        required = set(self.actor.required_peers())
+        deadline = time.monotonic() + self.startup_timeout_s
+        started = False
+        held: list = []
+        while not self.stop.is_set():
+            if not started and (required <= self.alive or time.monotonic() > deadline):
+                if not required <= self.alive:
+                    log.warning("%s: starting without %s", self.actor.name, sorted(required - self.alive))
+                started = True
+                self.started_at = time.monotonic()
+                self.actor.start(self)
+                for name in sorted(required - self.alive):
+                    self.actor.on_peer(name, False, self)
+                for item in held:
+                    self._dispatch(item)
+                held = []
+            if started and self.actor.done:
+                time.sleep(LINGER_S)
+                return
+            try:
+                item = self.inbox.get(timeout=0.05)
+            except queue.Empty:
+                if started:
+                    self.actor.on_tick(time.monotonic(), self)
+                continue
+            if item[0] == "peer":
+                name = keys.relative(self.run_id, item[1])
+                if name is None or not name.startswith("alive/"):
+                    continue
+                name = name[len("alive/"):]
+                if item[2]:
+                    self.alive.add(name)
+                else:
+                    self.alive.discard(name)
+                if started:
+                    self.actor.on_peer(name, item[2], self)
+                continue
+            if started:
+                self._dispatch(item)
+            else:
+                held.append(item)
+
+    def _dispatch(self, item) -> None:
+        _, full, payload, att = item
+        rest = keys.relative(self.run_id, full)
+        if rest is None:
+            return
+        if self.secret is not None:
+            if att is None or not hmac.compare_digest(att, sign(self.secret, full, payload)):
+                self.unauthenticated += 1
+                self.actor.reject(rest, "unauthenticated: no valid signature for this run")
+                return
+        try:
+            self.actor.on_message(rest, payload, self)
+        except Exception:  # an actor bug must not take the process down mid-run
+            log.exception("%s failed on a message on %s", self.actor.name, rest)
+            self.actor.rejected["error"] += 1

@@ -1,0 +1,260 @@
+"""``setfleet run``: the fleet as OS processes over Zenoh, launched and stopped in order.
+
+A declarative list of processes (world, recorder, one per UAV) and a small runner, in
+the manner of ros2 launch. Children are spawned with subprocess before the supervisor
+opens its own Zenoh session (never a fork after Zenoh is open), each in its own
+session so a Ctrl-C reaches the supervisor alone, which then stops them in order:
+UAVs and world first, the recorder last, escalating SIGINT, SIGTERM, SIGKILL. The
+world and the recorder are required: their death ends the run with an error. A UAV's
+death is a fault the fleet survives. Kills and freezes of ``[faults]`` are carried out
+here, when the UAV has published its fused sets of the step before.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import secrets
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import zenoh
+
+from protocol import keys
+from protocol.zenoh_bus import RUN_KEY_ENV, ZenohOptions, session_config
+from tools.progress import StepBar
+from world.scenario import Scenario
+
+STALL_TIMEOUT_S = 60.0
+RECORDER_GRACE_S = 15.0
+ESCALATION_S = (3.0, 2.0)  # after SIGINT, after SIGTERM
+
+
+class SupervisorError(RuntimeError):
+    pass
+
+
+@dataclass
+class Proc:
+    name: str
+    argv: list[str]
+    required: bool
+    popen: subprocess.Popen | None = None
+    log_path: Path | None = None
+    stopped: bool = False  # SIGSTOPped by a freeze
+    killed: bool = False  # SIGKILLed by a fault
+
+
+@dataclass
+class ProcessesResult:
+    wall_s: float
+    startup_s: float | None
+    published: int
+    recorded: int
+    rejected: dict[str, int]
+    exit_codes: dict[str, int | None]
+    unauthenticated: int = 0
+    stats: dict[str, dict] = field(default_factory=dict)
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def plan_processes(sc: Scenario, out: Path, run_id: str, args) -> tuple[list[Proc], ZenohOptions]:
+    """The launch description, and the options of the supervisor's own session."""
+    scen_path = out / "scenario.toml"
+    scen_path.write_text(sc.to_toml(), encoding="utf-8")
+    mode = getattr(args, "mode", None)
+    user_connect = list(getattr(args, "connect", []) or [])
+    config = getattr(args, "config", None)
+    hub_listen = list(getattr(args, "listen", []) or [])
+    client = mode == "client"
+    if client:
+        hub_listen = []
+    elif not hub_listen:
+        hub_listen = [f"tcp/127.0.0.1:{free_port()}"]
+    connect = ([] if client else hub_listen[:1]) + user_connect
+
+    def common(name: str, listen: list[str], conn: list[str]) -> list[str]:
+        a = ["--scenario", str(scen_path), "--run-id", run_id, "--stats", str(out / "stats" / f"{name.replace('/', '-')}.json")]
+        for e in listen:
+            a += ["--listen", e]
+        for e in conn:
+            a += ["--connect", e]
+        if config:
+            a += ["--config", config]
+        if mode:
+            a += ["--mode", mode]
+        return a
+
+    py = sys.executable
+    procs = [Proc("world", [py, "-m", "world", *common("world", hub_listen, user_connect)], True)]
+    procs.append(Proc("recorder", [py, "-m", "tools.recorder", "--out", str(out), *common("recorder", [], connect)], True))
+    for i in range(sc.uavs.count):
+        procs.append(Proc(f"uav/{i}", [py, "-m", "agents", "--uav", str(i), *common(f"uav/{i}", [], connect)], False))
+    return procs, ZenohOptions([], connect, config, mode)
+
+
+def run_processes(sc: Scenario, out: Path, run_id: str, args) -> ProcessesResult:
+    out = Path(out)
+    (out / "logs").mkdir(parents=True, exist_ok=True)
+    (out / "stats").mkdir(parents=True, exist_ok=True)
+    for f in (out / "stats").glob("*.json"):
+        f.unlink()
+    procs, own = plan_processes(sc, out, run_id, args)
+    env = dict(os.environ)
+    env[RUN_KEY_ENV] = secrets.token_hex(32)  # handed to our children only
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    t0 = time.perf_counter()
+    quiet = getattr(args, "quiet", False)
+    for p in procs:
+        p.log_path = out / "logs" / f"{p.name.replace('/', '-')}.log"
+        with open(p.log_path, "wb") as logf:
+            p.popen = subprocess.Popen(p.argv, stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                       env=env, start_new_session=True)
+    error: str | None = None
+    interrupted = False
+    first_step_at: float | None = None
+    try:
+        first_step_at, error = _supervise(sc, run_id, procs, own, quiet, t0)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        _shutdown(procs)
+    wall = time.perf_counter() - (first_step_at if first_step_at is not None else t0)
+    result = _collect(out, procs, wall, (first_step_at - t0) if first_step_at else None)
+    if interrupted:
+        raise KeyboardInterrupt
+    if error:
+        raise SupervisorError(error)
+    return result
+
+
+def _supervise(sc: Scenario, run_id: str, procs: list[Proc], own: ZenohOptions, quiet: bool, t0: float):
+    by_name = {p.name: p for p in procs}
+    kills = {k.uav: k.at_step for k in sc.faults.kills}
+    freezes = {f.uav: f for f in sc.faults.freezes}
+    thawed: set[int] = set()
+    steps_seen: dict[int, int] = {}
+    q: queue.Queue = queue.Queue()
+    for uav, at in kills.items():
+        if at == 0:
+            _kill(by_name[f"uav/{uav}"])
+    first_step_at = None
+    last_progress = time.monotonic()
+    # Our own session opens only now, after every child is spawned.
+    with zenoh.open(session_config(own)) as session, StepBar(sc.steps, enabled=not quiet) as bar:
+        sub = session.declare_subscriber(
+            keys.full(run_id, "uav/*/fused"), lambda s: q.put(str(s.key_expr))
+        )
+        while True:
+            try:
+                key = q.get(timeout=0.1)
+            except queue.Empty:
+                key = None
+            if key is not None:
+                _, uav = keys.parse(keys.relative(run_id, key))
+                steps_seen[uav] = steps_seen.get(uav, -1) + 1
+                k = steps_seen[uav]
+                if first_step_at is None:
+                    first_step_at = time.perf_counter()
+                last_progress = time.monotonic()
+                bar.update(min(steps_seen.values()) if len(steps_seen) else 0)
+                if kills.get(uav) == k + 1:
+                    _kill(by_name[f"uav/{uav}"])
+                f = freezes.get(uav)
+                if f is not None and k + 1 == f.at_step and not by_name[f"uav/{uav}"].stopped and uav not in thawed:
+                    _signal(by_name[f"uav/{uav}"], signal.SIGSTOP)
+                    by_name[f"uav/{uav}"].stopped = True
+                for j, f in freezes.items():
+                    p = by_name[f"uav/{j}"]
+                    if p.stopped and max(steps_seen.values()) + 1 >= f.at_step + f.steps:
+                        _signal(p, signal.SIGCONT)
+                        p.stopped = False
+                        thawed.add(j)
+            for p in procs:
+                rc = p.popen.poll()
+                if rc is not None and p.required and rc != 0:
+                    sub.undeclare()
+                    return first_step_at, f"{p.name} exited with status {rc} before the run ended; see {p.log_path}"
+            fleet_done = all(p.popen.poll() is not None for p in procs if p.name != "recorder")
+            if fleet_done:
+                rec = by_name["recorder"]
+                try:
+                    rec.popen.wait(timeout=RECORDER_GRACE_S)
+                except subprocess.TimeoutExpired:
+                    pass
+                bar.update(sc.steps - 1)
+                sub.undeclare()
+                return first_step_at, None
+            if time.monotonic() - last_progress > STALL_TIMEOUT_S and not any(p.stopped for p in procs):
+                sub.undeclare()
+                return first_step_at, f"no progress for {STALL_TIMEOUT_S:.0f} s; see the logs in {procs[0].log_path.parent}"
+
+
+def _signal(p: Proc, sig: int) -> None:
+    if p.popen is not None and p.popen.poll() is None:
+        try:
+            os.kill(p.popen.pid, sig)
+        except ProcessLookupError:
+            pass
+
+
+def _kill(p: Proc) -> None:
+    _signal(p, signal.SIGKILL)
+    p.killed = True
+
+
+def _shutdown(procs: list[Proc]) -> None:
+    """Stop whatever still runs: the fleet first, the recorder last, so it logs all."""
+    fleet = [p for p in procs if p.name != "recorder"]
+    recorder = [p for p in procs if p.name == "recorder"]
+    for group in (fleet, recorder):
+        for p in group:
+            if p.stopped:
+                _signal(p, signal.SIGCONT)
+                p.stopped = False
+        for sig, wait in ((signal.SIGINT, ESCALATION_S[0]), (signal.SIGTERM, ESCALATION_S[1]), (signal.SIGKILL, 5.0)):
+            alive = [p for p in group if p.popen.poll() is None]
+            if not alive:
+                break
+            for p in alive:
+                _signal(p, sig)
+            deadline = time.monotonic() + wait
+            for p in alive:
+                try:
+                    p.popen.wait(timeout=max(0.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    pass
+
+
+def _collect(out: Path, procs: list[Proc], wall: float, startup: float | None) -> ProcessesResult:
+    stats = {}
+    for f in sorted((out / "stats").glob("*.json")):
+        try:
+            stats[f.stem] = json.loads(f.read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError):
+            continue
+    rejected: dict[str, int] = {}
+    for s in stats.values():
+        for k, v in s.get("rejected", {}).items():
+            rejected[k] = rejected.get(k, 0) + v
+    return ProcessesResult(
+        wall_s=wall,
+        startup_s=startup,
+        published=sum(s.get("published", 0) for s in stats.values()),
+        recorded=stats.get("recorder", {}).get("recorded", 0),
+        rejected=rejected,
+        exit_codes={p.name: p.popen.returncode for p in procs},
+        unauthenticated=sum(s.get("unauthenticated", 0) for s in stats.values()),
+        stats=stats,
+    )
