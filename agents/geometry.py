@@ -12,7 +12,7 @@ import math
 import numpy as np
 import shapely
 from shapely.geometry import MultiPolygon, Polygon
-from shapely.geometry.base import BaseGeometry
+from shapely.geometry.base import BaseGeometry, BaseMultipartGeometry
 
 # Rounding margin, in metres: far above the overlay's rounding (about 1e-10 m for
 # coordinates of a few km) and far below anything a person would measure.
@@ -36,13 +36,32 @@ def polygonal(g: BaseGeometry) -> BaseGeometry:
 def dilate_disk(g: BaseGeometry, r: float) -> BaseGeometry:
     """An outer bound of the Minkowski sum of g with the disk of radius r.
 
-    Shapely's buffer inscribes its arcs in the circle; buffering by
-    r / cos(pi / (4 quad_segs)) circumscribes them instead.
+    Shapely's buffer inscribes its arcs in the circle, so a plain ``buffer(r)`` cuts
+    into the true sum. The guidance's ``r / cos(pi / (4 quad_segs))`` would circumscribe
+    arcs of exactly one angle quantum ``q = pi / (2 quad_segs)``, but GEOS rounds the
+    number of segments of a corner's fillet to the *nearest* integer
+    (``nSegs = int(angle / q + 0.5)``): a corner turning by just under 1.5 q gets a
+    single chord spanning 1.5 q, whose middle lies at ``r cos(0.75 q)`` from the
+    vertex (6 cm short for r = 10 m). No chord spans 2 q or more, so buffering by
+    ``r / cos(q)`` circumscribes every fillet.
     """
     if r <= 0 or g.is_empty:
         return g
-    rr = r / math.cos(math.pi / (4 * QUAD_SEGS)) + EPS_M
+    rr = r / math.cos(math.pi / (2 * QUAD_SEGS)) + EPS_M
     return polygonal(g.buffer(rr, quad_segs=QUAD_SEGS))
+
+
+def _curves(g: BaseGeometry) -> list[np.ndarray]:
+    """The coordinates of every ring, line and point of g, whatever its nesting."""
+    out = []
+    for part in shapely.get_parts(g):
+        if isinstance(part, BaseMultipartGeometry):  # a collection inside a collection
+            out.extend(_curves(part))
+        elif isinstance(part, Polygon):
+            out.extend(np.asarray(ring.coords)[:, :2] for ring in shapely.get_rings(part))
+        elif not part.is_empty:
+            out.append(np.asarray(part.coords)[:, :2])
+    return out
 
 
 def dilate_box(g: BaseGeometry, r: float) -> BaseGeometry:
@@ -50,15 +69,18 @@ def dilate_box(g: BaseGeometry, r: float) -> BaseGeometry:
 
     The sum of a polygon with a convex set is the polygon together with every edge
     swept by the set; a swept edge is the convex hull of the edge's ends moved to the
-    square's corners.
+    square's corners. Every ring of every part counts: holes shrink, and each polygon
+    of a MultiPolygon grows (``shapely.get_rings`` alone returns nothing for a
+    MultiPolygon, which would leave it undilated).
     """
     if r <= 0 or g.is_empty:
         return g
     rr = r + EPS_M
     corners = np.array([[-rr, -rr], [rr, -rr], [rr, rr], [-rr, rr]])
     hulls = []
-    for ring in shapely.get_rings(g):
-        c = np.asarray(ring.coords)
+    for c in _curves(g):
+        if len(c) == 1:
+            c = np.vstack([c, c])  # a point: its square
         a, b = c[:-1], c[1:]
         pts = np.concatenate([a[:, None, :] + corners, b[:, None, :] + corners], axis=1)  # (n, 8, 2)
         hulls.extend(shapely.convex_hull(shapely.multipoints(pts)))

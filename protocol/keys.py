@@ -56,7 +56,9 @@ def relative(run_id: str, key: str) -> str | None:
     return key[len(p):] if key.startswith(p) else None
 
 
-_UAV_KEY = re.compile(r"^uav/(\d{1,6})/(state|detections|estimate|fused)$")
+# A UAV id in canonical decimal (no leading zero): ``uav/07/state`` is not a key, or
+# one UAV could speak under two names.
+_UAV_KEY = re.compile(r"^uav/(0|[1-9]\d{0,5})/(state|detections|estimate|fused)$")
 
 
 def parse(rest: str) -> tuple[str, int | None]:

@@ -75,9 +75,15 @@ def decode_set(obj: Any, where: str = "set") -> BaseGeometry:
 # --- field checks -------------------------------------------------------------------
 
 def _num(v: Any, where: str) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ProtocolError(f"{where}: expected a finite number, got {type(v).__name__}")
+    try:
+        f = float(v)  # an integer literal of 400 digits overflows here
+    except OverflowError:
+        raise ProtocolError(f"{where}: expected a finite number, got an integer too large for a float") from None
+    if not math.isfinite(f):
         raise ProtocolError(f"{where}: expected a finite number, got {v!r}")
-    return float(v)
+    return f
 
 
 def _int(v: Any, where: str, hi: int = MAX_TARGET_ID) -> int:
@@ -147,11 +153,17 @@ class Message:
 
     @classmethod
     def decode(cls, payload: bytes) -> Message:
+        if isinstance(payload, (bytearray, memoryview)):
+            payload = bytes(payload)
+        if not isinstance(payload, bytes):
+            raise ProtocolError(f"a payload is bytes, got {type(payload).__name__}")
         if len(payload) > MAX_PAYLOAD_BYTES:
             raise ProtocolError(f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}")
         try:
             d = json.loads(payload.decode("utf-8"), parse_constant=_no_constant)
-        except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+            # ValueError: JSONDecodeError, and also an integer literal longer than
+            # Python's int_max_str_digits, which json.loads refuses with a plain one.
             raise ProtocolError(f"not UTF-8 JSON: {exc}") from None
         if not isinstance(d, dict):
             raise ProtocolError("a payload is a JSON object")
@@ -431,12 +443,16 @@ class Truth(Message):
             if not isinstance(t, dict):
                 raise ProtocolError(f"targets[{n}]: expected an object")
             targets.append((_int(t.get("id"), "targets.id"), _num(t.get("x"), "targets.x"), _num(t.get("y"), "targets.y")))
+            if targets[-1][0] in {j for j, _, _ in targets[:-1]}:
+                raise ProtocolError(f"targets[{n}]: id {targets[-1][0]} twice")
         for n, u in enumerate(_list(_get(d, "uavs", ""), "uavs")):
             if not isinstance(u, dict):
                 raise ProtocolError(f"uavs[{n}]: expected an object")
             uavs.append(
                 (_int(u.get("id"), "uavs.id"), *(_num(u.get(k), f"uavs.{k}") for k in ("x", "y", "z", "heading")))
             )
+            if uavs[-1][0] in {i for i, *_ in uavs[:-1]}:
+                raise ProtocolError(f"uavs[{n}]: id {uavs[-1][0]} twice")
         return cls(_int(_get(d, "step", ""), "step"), _num(_get(d, "time_s", ""), "time_s"), tuple(targets), tuple(uavs))
 
 

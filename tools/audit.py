@@ -83,7 +83,7 @@ def audit(path: str | Path) -> AuditReport:
     try:
         meta = read_metadata(path)
     except (McapError, OSError, ValueError) as exc:
-        rep.breaches.append(f"not a readable MCAP file: {exc}")
+        rep.breaches.append(f"not a readable MCAP file ({exc}); a log cut short by a crash can be mended with 'setfleet salvage'")
         return rep
     if SCENARIO_METADATA not in meta or "toml" not in meta[SCENARIO_METADATA]:
         rep.breaches.append("no 'scenario' metadata record with key 'toml'")

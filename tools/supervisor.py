@@ -121,6 +121,7 @@ def run_processes(sc: Scenario, out: Path, run_id: str, args) -> ProcessesResult
         with open(p.log_path, "wb") as logf:
             p.popen = subprocess.Popen(p.argv, stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                        env=env, start_new_session=True)
+    (out / "pids.json").write_text(json.dumps({p.name: p.popen.pid for p in procs}, indent=1), encoding="utf-8")
     error: str | None = None
     interrupted = False
     first_step_at: float | None = None
@@ -128,6 +129,9 @@ def run_processes(sc: Scenario, out: Path, run_id: str, args) -> ProcessesResult
         first_step_at, error = _supervise(sc, run_id, procs, own, quiet, t0)
     except KeyboardInterrupt:
         interrupted = True
+    except zenoh.ZError as exc:
+        error = f"the supervisor could not join the run over Zenoh ({exc}); check --connect/--config"
+
     finally:
         _shutdown(procs)
     wall = time.perf_counter() - (first_step_at if first_step_at is not None else t0)

@@ -8,6 +8,7 @@ CLI can print it and exit with status 2 before anything starts.
 
 from __future__ import annotations
 
+import copy
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -295,7 +296,7 @@ def _resolve(doc: dict) -> dict:
             if key not in keys:
                 raise ScenarioError(f"{section}.{key}", f"unknown key (known: {', '.join(keys)})")
         out[section] = {
-            key: (_check_kind(f"{section}.{key}", given[key], kind) if key in given else default)
+            key: (_check_kind(f"{section}.{key}", given[key], kind) if key in given else copy.deepcopy(default))
             for key, (kind, default) in keys.items()
         }
     obstacles = doc.get("obstacles", [])
@@ -514,17 +515,35 @@ def _uav_event(section: str, n: int, table: dict, count: int, names: tuple[str, 
     return Kill(*vals) if section == "kills" else Freeze(*vals)
 
 
+# Drawn targets keep this far from walls and borders (more than world.targets keeps),
+# so that rounding to 3 decimals never puts one in a wall and a moving one can move.
+DRAW_MARGIN_M = 0.1
+_DRAW_TRIES_PER_TARGET = 10_000
+
+
 def _draw_positions(free, count: int, seed: int) -> list[list[float]]:
-    """Target positions drawn uniformly in free space, reproducible from the seed."""
+    """Target positions drawn uniformly in free space, reproducible from the seed.
+
+    A draw is kept only if, rounded to the millimetre as written in the resolved
+    scenario, it still lies in free space at least DRAW_MARGIN_M from any wall.
+    """
+    if count == 0:
+        return []
+    inner = free.buffer(-DRAW_MARGIN_M, join_style="mitre")
+    if inner.is_empty:
+        raise ScenarioError("targets.count", f"no free space at least {DRAW_MARGIN_M} m from the buildings to draw targets in")
     rng = np.random.default_rng([seed, 0x7A6])
-    xmin, ymin, xmax, ymax = free.bounds
-    shapely.prepare(free)
+    xmin, ymin, xmax, ymax = inner.bounds
+    shapely.prepare(inner)
     out: list[list[float]] = []
-    while len(out) < count:
+    for _ in range(_DRAW_TRIES_PER_TARGET * count):
         x, y = rng.uniform(xmin, xmax), rng.uniform(ymin, ymax)
-        if free.contains(Point(x, y)):
-            out.append([round(float(x), 3), round(float(y), 3)])
-    return out
+        p = [round(float(x), 3), round(float(y), 3)]
+        if inner.contains(Point(p)):
+            out.append(p)
+            if len(out) == count:
+                return out
+    raise ScenarioError("targets.count", f"free space too small to draw {count} targets (give targets.positions)")
 
 
 def with_overrides(scenario: Scenario, **changes: Any) -> Scenario:
@@ -532,8 +551,6 @@ def with_overrides(scenario: Scenario, **changes: Any) -> Scenario:
 
     Keys are dotted (``planner.kind``) or top-level (``seed``); None values are ignored.
     """
-    import copy
-
     doc = copy.deepcopy(scenario.data)
     for dotted, value in changes.items():
         if value is None:

@@ -32,7 +32,9 @@ class TargetMotion:
         self.vmax = scenario.targets.max_speed_mps
         self.period = scenario.period_s
         self.box = scenario.targets.perturbation == "box"
-        self.free = scenario.free_space.buffer(-_WALL_MARGIN_M, join_style="mitre")
+        self.space = scenario.free_space  # where a target may pass
+        self.free = self.space.buffer(-_WALL_MARGIN_M, join_style="mitre")  # where it may stop
+        shapely.prepare(self.space)
         shapely.prepare(self.free)
 
     def initial(self, scenario: Scenario) -> np.ndarray:
@@ -53,7 +55,9 @@ class TargetMotion:
                     ang, rad = rng.uniform(0, 2 * math.pi), r * math.sqrt(rng.uniform(0.25, 1.0))
                     d = np.array([rad * math.cos(ang), rad * math.sin(ang)])
                 q = p + d
-                if self.free.contains(Point(q)) and _segment_free(self.free, p, q):
+                # The path is tested against the true free space: a target placed
+                # within the margin of a wall (a given position may be) can still leave.
+                if self.free.contains(Point(q)) and _segment_free(self.space, p, q):
                     out[j] = q
                     break
         return out

@@ -1,0 +1,187 @@
+"""The fleet as real processes over real Zenoh sessions on loopback."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+from mcap.reader import make_reader
+
+from tools.audit import audit
+from tools.logdiff import contents, differences
+from tools.mcaplog import iter_messages
+from tools.salvage import salvage
+from world.scenario import load_scenario, with_overrides
+
+SETFLEET = [sys.executable, "-m", "tools.cli"]
+
+
+def run(args: list[str], timeout: float = 120, env: dict | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run(SETFLEET + args, capture_output=True, text=True, timeout=timeout, env=env)
+
+
+def scenario_file(tmp_path: Path, name: str = "paper-static", **changes) -> Path:
+    sc = with_overrides(load_scenario(name), **{"planner.kind": "lawnmower", **changes})
+    p = tmp_path / f"{name}.toml"
+    p.write_text(sc.to_toml(), encoding="utf-8")
+    return p
+
+
+def summary(out: Path) -> dict:
+    return json.loads((out / "summary.json").read_text())
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def steps_in(path: Path) -> set[int]:
+    return {m.json()["step"] for m in iter_messages(path) if m.kind == "truth"}
+
+
+def test_processes_and_inprocess_give_the_same_messages(tmp_path):
+    sc = scenario_file(tmp_path, "paper-moving", steps=40)
+    a, b = tmp_path / "proc", tmp_path / "inproc"
+    r1 = run(["run", str(sc), "--out", str(a), "--quiet"])
+    assert r1.returncode == 0, r1.stderr
+    r2 = run(["run", str(sc), "--out", str(b), "--quiet", "--executor", "inprocess"])
+    assert r2.returncode == 0, r2.stderr
+    assert differences(a / "log.mcap", b / "log.mcap") == []
+    c = contents(a / "log.mcap")
+    assert len([k for k in c if k[0].endswith("/fused")]) == 3 * 40
+    s = summary(a)
+    assert s["containment"]["violations"] == 0 and s["containment"]["checks"] > 0
+    assert s["messages_published"] == s["messages_recorded"] == 40 * (3 * 4 + 1)
+    assert s["executor"] == "processes"
+    assert all(rc == 0 for rc in s["exit_codes"].values())
+    for name in ("world", "recorder", "uav-0", "uav-1", "uav-2"):
+        assert (a / "logs" / f"{name}.log").is_file()
+
+
+def test_paper_static_runs_as_processes(tmp_path):
+    out = tmp_path / "run"
+    r = run(["run", "paper-static", "--planner", "lawnmower", "--out", str(out)])
+    assert r.returncode == 0, r.stderr
+    s = summary(out)
+    assert s["steps"] == 100 and s["uavs"] == 3 and s["targets"] == 6
+    assert s["all_detected_step"] is not None
+    assert s["containment"]["violations"] == 0
+    assert "containment" in r.stdout and "realtime factor" in r.stdout
+    assert audit(out / "log.mcap").ok
+
+
+def test_a_uav_killed_mid_run_leaves_the_others_going(tmp_path):
+    sc = scenario_file(tmp_path, steps=40, **{"faults.kills": [{"uav": 1, "at_step": 12}]})
+    out = tmp_path / "run"
+    r = run(["run", str(sc), "--out", str(out), "--quiet"])
+    assert r.returncode == 0, r.stderr
+    s = summary(out)
+    assert s["exit_codes"]["uav/1"] == -signal.SIGKILL
+    assert s["exit_codes"]["uav/0"] == 0 and s["exit_codes"]["uav/2"] == 0
+    fused = contents(out / "log.mcap")
+    assert ("uav/0/fused", 39) in fused and ("uav/2/fused", 39) in fused
+    assert max(k for (key, k) in fused if key == "uav/1/fused") == 11
+    assert s["containment"]["violations"] == 0
+    # The survivors noticed: from step 12 on, UAV 1's link is 'lost' in their fused sets.
+    late = fused[("uav/0/fused", 20)][0]
+    assert {"from": 1, "status": "lost", "age": 0} in late["links"]
+
+
+def test_sigint_to_the_supervisor_leaves_a_finished_log(tmp_path):
+    out = tmp_path / "run"
+    p = subprocess.Popen(SETFLEET + ["run", "paper-moving", "--planner", "lawnmower", "--steps", "400", "--out", str(out), "--quiet"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not (out / "log.mcap").exists():
+        time.sleep(0.1)
+    time.sleep(2.5)
+    t = time.monotonic()
+    p.send_signal(signal.SIGINT)
+    p.communicate(timeout=30)
+    assert time.monotonic() - t < 10
+    assert p.returncode == 130
+    with open(out / "log.mcap", "rb") as f:
+        reader = make_reader(f)
+        assert reader.get_summary() is not None  # finished: it has its summary section
+    rep = audit(out / "log.mcap")
+    assert rep.checks > 0 and not rep.violations
+    assert 0 < len(steps_in(out / "log.mcap")) < 400
+    pids = json.loads((out / "pids.json").read_text())
+    for pid in pids.values():
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
+
+
+def test_salvage_recovers_every_step_before_a_recorder_kill(tmp_path):
+    out = tmp_path / "run"
+    p = subprocess.Popen(SETFLEET + ["run", "paper-moving", "--planner", "lawnmower", "--steps", "400", "--out", str(out), "--quiet"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not (out / "pids.json").exists():
+        time.sleep(0.1)
+    time.sleep(2.5)
+    pids = json.loads((out / "pids.json").read_text())
+    # Wait for the recorder's chunks to reach the file, then note how far it got.
+    before = salvage(out / "log.mcap", tmp_path / "peek.mcap").steps_written
+    assert before > 5
+    os.kill(pids["recorder"], signal.SIGKILL)
+    _, err = p.communicate(timeout=30)
+    assert p.returncode == 1 and "recorder exited" in err
+    rep = salvage(out / "log.mcap", tmp_path / "salvaged.mcap")
+    assert rep.damage is not None
+    steps = steps_in(tmp_path / "salvaged.mcap")
+    assert steps == set(range(len(steps))) and len(steps) >= before
+    a = audit(tmp_path / "salvaged.mcap")
+    assert a.ok, a.text()
+    c = contents(tmp_path / "salvaged.mcap")
+    for k in steps:
+        assert all((f"uav/{i}/fused", k) in c for i in range(3))
+
+
+def test_a_fleet_through_a_router(tmp_path):
+    port = free_port()
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"router"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    out = tmp_path / "run"
+    with zenoh.open(conf):
+        r = run(["run", "paper-static", "--planner", "lawnmower", "--steps", "15", "--out", str(out), "--quiet",
+                 "--mode", "client", "--connect", f"tcp/127.0.0.1:{port}"])
+    assert r.returncode == 0, r.stderr
+    s = summary(out)
+    assert s["messages_recorded"] == 15 * 13 and s["containment"]["violations"] == 0
+
+
+def test_a_router_down_means_a_clear_failure_not_a_hang(tmp_path):
+    out = tmp_path / "run"
+    port = free_port()  # nothing listens there
+    r = run(["run", "paper-static", "--steps", "5", "--out", str(out), "--quiet", "--mode", "client",
+             "--connect", f"tcp/127.0.0.1:{port}"], timeout=90)
+    assert r.returncode == 1
+    assert "could not join" in r.stderr or "exited" in r.stderr
+
+
+def test_two_runs_at_once_do_not_mix(tmp_path):
+    sc = scenario_file(tmp_path, steps=25)
+    outs = [tmp_path / "a", tmp_path / "b"]
+    ps = [subprocess.Popen(SETFLEET + ["run", str(sc), "--out", str(o), "--quiet", "--run-id", f"twin-{n}"],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for n, o in enumerate(outs)]
+    for p in ps:
+        p.communicate(timeout=120)
+        assert p.returncode == 0
+    for n, o in enumerate(outs):
+        topics = {m.topic for m in iter_messages(o / "log.mcap")}
+        assert topics and all(t.startswith(f"setfleet/twin-{n}/") for t in topics)
+        assert summary(o)["messages_recorded"] == 25 * 13
+    assert differences(outs[0] / "log.mcap", outs[1] / "log.mcap") == []

@@ -1,0 +1,120 @@
+"""``setfleet salvage IN OUT``: a truncated log made valid, with every complete step.
+
+A recorder killed mid-run leaves an MCAP file with no summary and a torn last chunk.
+The records are read in order until the damage; the step in progress at that point
+(the last one, unless it holds the world's truth and the fused sets of every UAV that
+published in the step before) is left out, and the rest is written anew.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+import sys
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+
+from mcap.exceptions import McapError
+from mcap.records import Channel, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+
+@dataclass
+class SalvageReport:
+    messages_read: int
+    messages_written: int
+    steps_written: int
+    dropped_step: int | None
+    damage: str | None
+
+
+def _scan(path: Path):
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    messages: list[Message] = []
+    metadata: list[Metadata] = []
+    damage = None
+    with open(path, "rb") as f:
+        try:
+            for rec in StreamReader(f, skip_magic=False).records:
+                if isinstance(rec, Schema):
+                    schemas[rec.id] = rec
+                elif isinstance(rec, Channel):
+                    channels[rec.id] = rec
+                elif isinstance(rec, Message):
+                    messages.append(rec)
+                elif isinstance(rec, Metadata):
+                    metadata.append(rec)
+        except (McapError, EOFError, ValueError, struct.error, OSError) as exc:
+            damage = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+        except Exception as exc:  # a torn zstd frame raises the decompressor's own error
+            damage = f"{type(exc).__name__}: {exc}"
+    return schemas, channels, messages, metadata, damage
+
+
+def salvage(src: str | Path, dst: str | Path) -> SalvageReport:
+    schemas, channels, messages, metadata, damage = _scan(Path(src))
+    by_step: dict[int, list[Message]] = defaultdict(list)
+    for m in messages:
+        if m.channel_id not in channels:
+            continue
+        try:
+            step = json.loads(m.data)["step"]
+        except (ValueError, KeyError, TypeError):
+            continue
+        by_step[step].append(m)
+    steps = sorted(by_step)
+    dropped = None
+    if steps and damage is not None and not _complete(by_step, channels, steps):
+        dropped = steps[-1]
+        steps = steps[:-1]
+    with open(dst, "wb") as f:
+        w = Writer(f, compression=CompressionType.ZSTD)
+        w.start(profile="", library="setfleet salvage")
+        sid = {s.id: w.register_schema(s.name, s.encoding, s.data) for s in schemas.values()}
+        cid = {}
+        for c in channels.values():
+            cid[c.id] = w.register_channel(c.topic, c.message_encoding, sid.get(c.schema_id, 0), dict(c.metadata))
+        written = 0
+        for k in steps:
+            for m in by_step[k]:
+                w.add_message(cid[m.channel_id], m.log_time, m.data, m.publish_time, m.sequence)
+                written += 1
+        for md in metadata:
+            w.add_metadata(md.name, dict(md.metadata))
+        w.add_metadata("salvage", {"source": str(src), "damage": damage or "", "dropped_step": str(dropped)})
+        w.finish()
+    return SalvageReport(len(messages), written, len(steps), dropped, damage)
+
+
+def _complete(by_step, channels, steps) -> bool:
+    """Whether the last step holds its truth and as many fused sets as the step before."""
+
+    def kinds(k):
+        return [channels[m.channel_id].topic.rsplit("/", 1)[-1] for m in by_step[k]]
+
+    last = kinds(steps[-1])
+    before = kinds(steps[-2]).count("fused") if len(steps) > 1 else 0
+    return "truth" in last and last.count("fused") >= max(1, before)
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("salvage", help="rewrite a truncated log.mcap into a valid one with every complete step")
+    p.add_argument("src", metavar="IN")
+    p.add_argument("dst", metavar="OUT")
+    p.set_defaults(func=main)
+
+
+def main(args) -> int:
+    if not Path(args.src).is_file():
+        print(f"setfleet salvage: no such file {args.src}", file=sys.stderr)
+        return 2
+    rep = salvage(args.src, args.dst)
+    print(f"read {rep.messages_read} messages; wrote {rep.messages_written} in {rep.steps_written} steps to {args.dst}")
+    if rep.damage:
+        print(f"damage: {rep.damage}" + (f"; step {rep.dropped_step} was incomplete and is left out" if rep.dropped_step is not None else ""))
+    else:
+        print("the log was intact")
+    return 0

@@ -1,0 +1,367 @@
+"""Screenshots of the Rerun web viewer in headless Chromium, driven over the DevTools protocol.
+
+The browser is started with ``--remote-debugging-pipe``: the DevTools protocol runs
+over two inherited file descriptors (3: commands in, 4: replies out, each message a
+JSON object ended by a NUL byte), so no debugging port is opened and no websocket
+client is needed. Rendering is software (SwiftShader through ANGLE), so it works on a
+machine with no GPU and no display. Every host name other than the loopback is made
+unresolvable, so the page cannot reach anything but the viewer served on 127.0.0.1.
+
+:func:`serve_rrd` runs the viewer that ships with rerun-sdk (the ``rerun`` binary of
+the ``rerun_cli`` package) on 127.0.0.1 only: the web viewer over HTTP and the
+recording over gRPC. ``rr.serve_web_viewer`` of rerun-sdk 0.41 takes no bind address
+and listens on 0.0.0.0, so it is not used.
+
+:func:`capture` loads a page, waits until it is drawn (``ready``: a predicate on the
+decoded RGB image, polled on successive screenshots) and returns the PNG bytes.
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import json
+import os
+import select
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.parse
+import urllib.request
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Callable, Iterator
+
+import numpy as np
+
+CHROMIUM_NAMES = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
+
+
+class ScreenshotError(RuntimeError):
+    """The browser or the viewer did not do what was asked in time."""
+
+
+def find_chromium() -> str | None:
+    """Path of a Chromium-family browser: $CHROMIUM, or one on PATH; None if absent."""
+    env = os.environ.get("CHROMIUM")
+    if env and Path(env).is_file():
+        return env
+    for name in CHROMIUM_NAMES:
+        p = shutil.which(name)
+        if p:
+            return p
+    return None
+
+
+def rerun_binary() -> str:
+    """The viewer binary shipped by the rerun-sdk wheel (what ``.venv/bin/rerun`` execs)."""
+    env = os.environ.get("RERUN_CLI_PATH")
+    if env:
+        return env
+    import rerun_cli  # part of rerun-sdk
+
+    p = Path(rerun_cli.__file__).parent / ("rerun.exe" if sys.platform.startswith("win") else "rerun")
+    if not p.exists():
+        raise ScreenshotError(f"no rerun binary at {p}")
+    return str(p)
+
+
+def free_port() -> int:
+    """A port free on 127.0.0.1 right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _quiet_env() -> dict[str, str]:
+    env = dict(os.environ)
+    # rerun's analytics pipeline switches itself off when CI is set (rerun-sdk 0.41,
+    # re_analytics native/pipeline.rs), whatever the config file says.
+    env.setdefault("CI", "1")
+    return env
+
+
+# --- the viewer --------------------------------------------------------------------
+
+@dataclass
+class Served:
+    web_url: str  # the page to open
+    grpc_url: str  # rerun+http://127.0.0.1:<port>/proxy
+    process: subprocess.Popen
+
+    def viewer_url(self, renderer: str = "webgl") -> str:
+        q = urllib.parse.urlencode({"url": self.grpc_url, "renderer": renderer})
+        return f"{self.web_url}/?{q}"
+
+
+def _wait_http(url: str, proc: subprocess.Popen, timeout: float) -> None:
+    t_end = time.monotonic() + timeout
+    while True:
+        if proc.poll() is not None:
+            raise ScreenshotError(f"the viewer exited with status {proc.returncode}")
+        try:
+            with urllib.request.urlopen(url, timeout=2) as r:
+                if r.status == 200:
+                    return
+        except OSError:
+            pass
+        if time.monotonic() > t_end:
+            raise ScreenshotError(f"{url} did not answer in {timeout:.0f} s")
+        time.sleep(0.1)
+
+
+@contextmanager
+def serve_rrd(rrd: str | Path, web_port: int = 0, grpc_port: int = 0, timeout: float = 30.0,
+              log: IO | None = None) -> Iterator[Served]:
+    """Serve ``rrd`` to the Rerun web viewer on 127.0.0.1; stop the server on exit."""
+    web_port = web_port or free_port()
+    grpc_port = grpc_port or free_port()
+    cmd = [rerun_binary(), "--bind", "127.0.0.1", "--serve-web", "--web-viewer-port", str(web_port),
+           "--port", str(grpc_port), str(rrd)]
+    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log or subprocess.DEVNULL,
+                            stderr=log or subprocess.DEVNULL, env=_quiet_env())
+    try:
+        web = f"http://127.0.0.1:{web_port}"
+        _wait_http(web + "/", proc, timeout)
+        yield Served(web, f"rerun+http://127.0.0.1:{grpc_port}/proxy", proc)
+    finally:
+        _stop(proc)
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+
+
+# --- the browser -------------------------------------------------------------------
+
+def chromium_flags(user_data_dir: str, width: int, height: int) -> list[str]:
+    return [
+        "--headless=new",
+        "--no-sandbox",  # root in a container: the setuid sandbox is not available
+        "--use-gl=angle",
+        "--use-angle=swiftshader",
+        "--enable-unsafe-swiftshader",
+        "--ignore-gpu-blocklist",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--disable-default-apps",
+        "--disable-extensions",
+        "--disable-breakpad",
+        "--disable-domain-reliability",
+        "--no-first-run",
+        "--no-default-browser-check",
+        "--disable-quic",
+        "--metrics-recording-only",
+        "--mute-audio",
+        "--password-store=basic",
+        "--disable-features=MediaRouter,OptimizationHints,Translate",
+        # Only the loopback resolves: fonts, analytics or anything else outside fail fast.
+        "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE localhost, EXCLUDE 127.0.0.1",
+        f"--user-data-dir={user_data_dir}",
+        f"--window-size={width},{height}",
+        "--remote-debugging-pipe",
+        "about:blank",
+    ]
+
+
+def _high_fd(fd: int) -> int:
+    import fcntl
+
+    hi = fcntl.fcntl(fd, fcntl.F_DUPFD_CLOEXEC, 10)
+    os.close(fd)
+    return hi
+
+
+class Browser:
+    """Headless Chromium with a DevTools session over pipes (``--remote-debugging-pipe``)."""
+
+    def __init__(self, executable: str | None = None, width: int = 1600, height: int = 1000, log: IO | None = None):
+        exe = executable or find_chromium()
+        if exe is None:
+            raise ScreenshotError("no Chromium found (apt-get install chromium, or set $CHROMIUM)")
+        self.width, self.height = width, height
+        self._tmp = tempfile.TemporaryDirectory(prefix="setfleet-chromium-")
+        # Commands go to the browser's fd 3, replies come back on its fd 4.
+        cmd_r, self._cmd_w = os.pipe()
+        self._rep_r, rep_w = os.pipe()
+        # Lift the child's ends above 9 (so the redirections cannot clobber them; bash, not dash, takes such fds).
+        cmd_r, rep_w = (_high_fd(fd) for fd in (cmd_r, rep_w))
+        shell = f'exec "$0" "$@" 3<&{cmd_r} 4>&{rep_w} {cmd_r}<&- {rep_w}>&-'
+        self.proc = subprocess.Popen(
+            [shutil.which("bash") or "/bin/bash", "-c", shell, exe, *chromium_flags(self._tmp.name, width, height)],
+            pass_fds=(cmd_r, rep_w), stdin=subprocess.DEVNULL, stdout=log or subprocess.DEVNULL,
+            stderr=log or subprocess.DEVNULL, env=_quiet_env(),
+        )
+        os.close(cmd_r)
+        os.close(rep_w)
+        self._buf = b""
+        self._next_id = 0
+        self.events: list[dict] = []
+        self.session: str | None = None
+
+    # -- the protocol --
+    def _send(self, msg: dict) -> None:
+        data = json.dumps(msg).encode() + b"\0"
+        while data:
+            n = os.write(self._cmd_w, data)
+            data = data[n:]
+
+    def _read_message(self, deadline: float) -> dict:
+        while b"\0" not in self._buf:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise ScreenshotError("the browser did not answer in time")
+            ready, _, _ = select.select([self._rep_r], [], [], left)
+            if not ready:
+                continue
+            chunk = os.read(self._rep_r, 1 << 20)
+            if not chunk:
+                raise ScreenshotError(f"the browser closed its DevTools pipe (status {self.proc.poll()})")
+            self._buf += chunk
+        raw, self._buf = self._buf.split(b"\0", 1)
+        return json.loads(raw)
+
+    def call(self, method: str, params: dict | None = None, *, session: str | None = "page", timeout: float = 30.0) -> dict:
+        """Send one command and wait for its reply; ``session="page"`` means the page."""
+        self._next_id += 1
+        msg: dict = {"id": self._next_id, "method": method, "params": params or {}}
+        sid = self.session if session == "page" else session
+        if sid:
+            msg["sessionId"] = sid
+        self._send(msg)
+        deadline = time.monotonic() + timeout
+        while True:
+            m = self._read_message(deadline)
+            if m.get("id") == self._next_id:
+                if "error" in m:
+                    raise ScreenshotError(f"{method}: {m['error']}")
+                return m.get("result", {})
+            self.events.append(m)
+            del self.events[:-200]
+
+    # -- a page --
+    def open(self, url: str) -> None:
+        """Open ``url`` in a new page of the viewport's size and attach to it."""
+        pages = [t for t in self.call("Target.getTargets", session=None)["targetInfos"] if t["type"] == "page"]
+        if pages:  # the window the browser opened with
+            target = pages[0]["targetId"]
+        else:
+            target = self.call("Target.createTarget", {"url": "about:blank"}, session=None)["targetId"]
+        self.call("Target.activateTarget", {"targetId": target}, session=None)
+        self.session = self.call("Target.attachToTarget", {"targetId": target, "flatten": True}, session=None)["sessionId"]
+        self.call("Page.enable")
+        self.call("Emulation.setDeviceMetricsOverride",
+                  {"width": self.width, "height": self.height, "deviceScaleFactor": 1, "mobile": False})
+        self.events.clear()
+        self.call("Page.navigate", {"url": url})
+        self.wait_event("Page.loadEventFired", timeout=30.0)
+
+    def wait_event(self, method: str, timeout: float) -> dict:
+        """The first event ``method`` of the page, seen already or to come."""
+        deadline = time.monotonic() + timeout
+        while True:
+            for e in self.events:
+                if e.get("method") == method and e.get("sessionId") == self.session:
+                    return e
+            self.events.append(self._read_message(deadline))
+
+    def screenshot(self, tries: int = 20) -> bytes:
+        for _ in range(tries):
+            try:
+                data = self.call("Page.captureScreenshot", {"format": "png"}, timeout=60.0)["data"]
+                return base64.b64decode(data)
+            except ScreenshotError as exc:  # a page between two documents has no surface yet
+                if "Not attached to an active page" not in str(exc):
+                    raise
+                time.sleep(0.25)
+        raise ScreenshotError("no page to take a screenshot of")
+
+    def close(self) -> None:
+        try:
+            if self.proc.poll() is None:
+                try:
+                    self.call("Browser.close", session=None, timeout=5.0)
+                except (ScreenshotError, OSError):
+                    pass
+                try:
+                    self.proc.wait(5)
+                except subprocess.TimeoutExpired:
+                    self.proc.kill()
+                    self.proc.wait(5)
+        finally:
+            for fd in (self._cmd_w, self._rep_r):
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+            self._tmp.cleanup()
+
+    def __enter__(self) -> Browser:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+# --- images ------------------------------------------------------------------------
+
+def decode_png(png: bytes) -> np.ndarray:
+    """(h, w, 3) uint8 RGB."""
+    from PIL import Image  # Pillow comes with matplotlib
+
+    with Image.open(io.BytesIO(png)) as im:
+        return np.asarray(im.convert("RGB"))
+
+
+def colour_fraction(img: np.ndarray, rgb: tuple[int, int, int], tol: float = 40.0) -> float:
+    """Share of the pixels within ``tol`` (Euclidean, 0-255 units) of ``rgb``."""
+    d = np.linalg.norm(img.astype(np.float32) - np.asarray(rgb, np.float32), axis=-1)
+    return float(np.mean(d <= tol))
+
+
+def is_blank(img: np.ndarray) -> bool:
+    """A page of (almost) one colour: nothing drawn yet, or the loading screen."""
+    flat = img.reshape(-1, 3)
+    sample = flat[:: max(1, len(flat) // 20000)]
+    _, counts = np.unique(sample, axis=0, return_counts=True)
+    return counts.max() / len(sample) > 0.97
+
+
+def capture(url: str, out: str | Path | None = None, *, ready: Callable[[np.ndarray], bool] | None = None,
+            timeout: float = 90.0, settle: float = 1.0, width: int = 1600, height: int = 1000,
+            executable: str | None = None) -> bytes:
+    """Open ``url`` in headless Chromium, wait until ``ready(image)`` holds, return the PNG.
+
+    ``ready`` defaults to "not blank". It must hold on two screenshots ``settle``
+    seconds apart, and the later one is kept, so that a frame caught mid-load is not.
+    """
+    ready = ready or (lambda img: not is_blank(img))
+    with Browser(executable, width, height) as b:
+        b.open(url)
+        t_end = time.monotonic() + timeout
+        seen = 0
+        while True:
+            png = b.screenshot()
+            if ready(decode_png(png)):
+                seen += 1
+                if seen >= 2:
+                    break
+            else:
+                seen = 0
+            if time.monotonic() > t_end:
+                raise ScreenshotError(f"the page was not drawn in {timeout:.0f} s")
+            time.sleep(settle)
+    if out is not None:
+        Path(out).write_bytes(png)
+    return png
