@@ -305,7 +305,7 @@ def test_partition_backwards():
 def test_partition_edge_to_a_missing_uav():
     d = base()
     d["faults"] = {"partitions": [{"from_step": 1, "to_step": 2, "edges": [[0, 5]]}]}
-    assert refused(d).key == "comms.edges[0]" or refused(d).key.startswith("faults.partitions[0]")
+    assert refused(d).key == "faults.partitions[0].edges[0]"
 
 
 def test_inf_is_valid_toml_but_refused():

@@ -351,13 +351,13 @@ def _obstacle(key: str, spec: dict) -> Obstacle:
     return Obstacle(tuple(map(tuple, pts.tolist())), shapely.normalize(hull2), float(pts[:, 2].max()))
 
 
-def _neighbour_pairs(graph: str, n: int, edges: list[list[int]]) -> None:
+def _neighbour_pairs(graph: str, n: int, edges: list[list[int]], key: str = "comms.edges") -> None:
     for e_n, (i, j) in enumerate(edges):
         for u in (i, j):
             if not 0 <= u < n:
-                raise ScenarioError(f"comms.edges[{e_n}]", f"names UAV {u}, but uavs.count = {n}")
+                raise ScenarioError(f"{key}[{e_n}]", f"names UAV {u}, but uavs.count = {n}")
         if i == j:
-            raise ScenarioError(f"comms.edges[{e_n}]", "an edge joins two different UAVs")
+            raise ScenarioError(f"{key}[{e_n}]", "an edge joins two different UAVs")
 
 
 def from_dict(doc: dict) -> Scenario:
@@ -498,7 +498,7 @@ def _partition(n: int, table: dict, count: int) -> Partition:
     if b < a:
         raise ScenarioError(key, f"to_step ({b}) is before from_step ({a})")
     edges = _check_kind(f"{key}.edges", table.get("edges", []), "edges")
-    _neighbour_pairs("explicit", count, edges)
+    _neighbour_pairs("explicit", count, edges, f"{key}.edges")
     return Partition(a, b, tuple(map(tuple, edges)))
 
 
