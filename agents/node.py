@@ -98,6 +98,9 @@ class UavActor(Actor):
                 self.reject(key, f"UAV {msg.uav} is not a neighbour")
             elif msg.step < self.k - self.scenario.faults.delay_steps:
                 self.reject(key, f"estimate of step {msg.step} is stale (now {self.k})")
+            elif msg.step > self.k + 1:
+                # In lockstep a neighbour is never more than one step ahead.
+                self.reject(key, f"estimate of step {msg.step} is from the future (now {self.k})")
             elif msg.step in self.inbox and msg.uav in self.inbox[msg.step]:
                 self.reject(key, f"second estimate from UAV {msg.uav} for step {msg.step}")
             else:

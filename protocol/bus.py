@@ -61,7 +61,9 @@ class Actor(ABC):
         """Count and log a payload that is refused: nothing else happens."""
         kind = key.split("/")[-1] if key else "?"
         self.rejected[kind] += 1
-        log.warning("%s rejected a message on %s: %s", self.name, key, reason)
+        n = self.rejected[kind]
+        if n <= 20 or n % 1000 == 0:  # a flood must not fill the disk with the same line
+            log.warning("%s rejected a message on %s (%s #%d): %s", self.name, key, kind, n, reason)
 
 
 class InMemoryBus:

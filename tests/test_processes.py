@@ -5,9 +5,7 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -19,35 +17,7 @@ from tools.audit import audit
 from tools.logdiff import contents, differences
 from tools.mcaplog import iter_messages
 from tools.salvage import salvage
-from world.scenario import load_scenario, with_overrides
-
-SETFLEET = [sys.executable, "-m", "tools.cli"]
-
-
-def run(args: list[str], timeout: float = 120, env: dict | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run(SETFLEET + args, capture_output=True, text=True, timeout=timeout, env=env)
-
-
-def scenario_file(tmp_path: Path, name: str = "paper-static", **changes) -> Path:
-    sc = with_overrides(load_scenario(name), **{"planner.kind": "lawnmower", **changes})
-    p = tmp_path / f"{name}.toml"
-    p.write_text(sc.to_toml(), encoding="utf-8")
-    return p
-
-
-def summary(out: Path) -> dict:
-    return json.loads((out / "summary.json").read_text())
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def steps_in(path: Path) -> set[int]:
-    return {m.json()["step"] for m in iter_messages(path) if m.kind == "truth"}
-
+from helpers import SETFLEET, free_port, run, scenario_file, steps_in, summary
 
 def test_processes_and_inprocess_give_the_same_messages(tmp_path):
     sc = scenario_file(tmp_path, "paper-moving", steps=40)

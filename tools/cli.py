@@ -61,7 +61,8 @@ def cmd_run(args) -> int:
             print(f"setfleet run: {exc}", file=sys.stderr)
             return 1
         extra = {"executor": "processes", "messages_published": res.published, "messages_recorded": res.recorded,
-                 "rejected": res.rejected, "startup_s": res.startup_s, "exit_codes": res.exit_codes}
+                 "rejected": res.rejected, "unauthenticated": res.unauthenticated, "startup_s": res.startup_s,
+                 "exit_codes": res.exit_codes}
         wall = res.wall_s
     rep = audit(out / "log.mcap")
     summ = S.build(rep, run_id, wall, sc.period_s, **extra)

@@ -39,6 +39,7 @@ class RecorderActor(Actor):
         self.timed_out = False
         self.step = -1
         self.recorded = 0
+        self.seen: set[tuple[str, int]] = set()  # every key carries one message a step
         self.tap = on_message  # e.g. the live Rerun mapping
         self.closed = False
 
@@ -71,6 +72,13 @@ class RecorderActor(Actor):
         except ProtocolError as exc:
             self.reject(key, str(exc))
             return
+        if not 0 <= msg.step < self.scenario.steps:
+            self.reject(key, f"step {msg.step} outside the run's 0..{self.scenario.steps - 1}")
+            return
+        if (key, msg.step) in self.seen:
+            self.reject(key, f"a second message on {key} for step {msg.step}")
+            return
+        self.seen.add((key, msg.step))
         if msg.step > self.step:
             if self.step >= 0:
                 self.log.flush()

@@ -360,6 +360,8 @@ def capture(url: str, out: str | Path | None = None, *, ready: Callable[[np.ndar
             else:
                 seen = 0
             if time.monotonic() > t_end:
+                if out is not None:  # what it looked like, to see why
+                    Path(out).write_bytes(png)
                 raise ScreenshotError(f"the page was not drawn in {timeout:.0f} s")
             time.sleep(settle)
     if out is not None:

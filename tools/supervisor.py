@@ -112,7 +112,9 @@ def run_processes(sc: Scenario, out: Path, run_id: str, args) -> ProcessesResult
         f.unlink()
     procs, own = plan_processes(sc, out, run_id, args)
     env = dict(os.environ)
-    env[RUN_KEY_ENV] = secrets.token_hex(32)  # handed to our children only
+    # Handed to our children only; a key already in the environment is kept, so that a
+    # process started by hand (or a test's fuzzer) can be made an insider on purpose.
+    env[RUN_KEY_ENV] = os.environ.get(RUN_KEY_ENV) or secrets.token_hex(32)
     env.setdefault("PYTHONUNBUFFERED", "1")
     t0 = time.perf_counter()
     quiet = getattr(args, "quiet", False)

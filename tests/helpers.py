@@ -1,0 +1,39 @@
+"""What the process-level tests share: running the CLI and making scenario files."""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+from tools.mcaplog import iter_messages
+from world.scenario import load_scenario, with_overrides
+
+SETFLEET = [sys.executable, "-m", "tools.cli"]
+
+
+def run(args: list[str], timeout: float = 120, env: dict | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run(SETFLEET + args, capture_output=True, text=True, timeout=timeout, env=env)
+
+
+def scenario_file(tmp_path: Path, name: str = "paper-static", **changes) -> Path:
+    sc = with_overrides(load_scenario(name), **{"planner.kind": "lawnmower", **changes})
+    p = tmp_path / f"{name}.toml"
+    p.write_text(sc.to_toml(), encoding="utf-8")
+    return p
+
+
+def summary(out: Path) -> dict:
+    return json.loads((out / "summary.json").read_text())
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def steps_in(path: Path) -> set[int]:
+    return {m.json()["step"] for m in iter_messages(path) if m.kind == "truth"}
