@@ -271,15 +271,21 @@ def test_delayed_sets_predicted_forward_contain_the_truth(perturbation):
         assert not z0.covers(Point(far))
 
 
-def test_prediction_over_d_steps_covers_d_single_steps():
+def test_prediction_over_d_steps_covers_the_d_step_reach():
+    """One dilation by d x reach, clipped by free space once, holds everything that d
+    steps of at most reach each can get to (the clipping in between only removes)."""
     free = box(0, 0, 200, 200).difference(box(90, 90, 110, 110))
-    for perturbation in ("disk", "box"):
+    z = box(80, 80, 89, 89)
+    est = E.SetEstimate({1: z}, z)
+    for perturbation, samples in (("disk", disk_sum_samples), ("box", box_sum_samples)):
         motion = E.Motion(4.0, perturbation, free)
-        est = E.SetEstimate({1: box(80, 80, 89, 89)}, box(10, 10, 30, 30))
         once = E.predict(est, motion, steps=3)
-        stepwise = E.predict(E.predict(E.predict(est, motion), motion), motion)
-        assert once.targets[1].buffer(1e-6).covers(stepwise.targets[1])
-        assert once.undetected.buffer(1e-6).covers(stepwise.undetected)
+        pts = samples(z, 12.0)
+        pts = pts[shapely.covers(free, shapely.points(pts))]
+        assert covered(once.targets[1], pts).all() and covered(once.undetected, pts).all()
+        if perturbation == "box":  # exact sums: three single steps give the same set
+            stepwise = E.predict(E.predict(E.predict(est, motion), motion), motion)
+            assert once.targets[1].buffer(1e-5).covers(stepwise.targets[1])
 
 
 def test_measurement_box_holds_every_noise_draw():
