@@ -1,0 +1,123 @@
+"""``setfleet check`` (tools/audit.py): a real run audits OK, a wrong log does not."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from shapely.geometry import MultiPolygon, box
+
+from agents import estimator as E
+from protocol import keys
+from protocol.messages import Estimate, Fused, Truth
+from tools.audit import audit
+from tools.inprocess import run_inprocess
+from tools.mcaplog import LogWriter
+from world.scenario import from_dict
+
+SETFLEET = str(Path(sys.executable).with_name("setfleet"))
+
+DOC = {
+    "name": "audit-small", "steps": 8, "seed": 2,
+    "area": {"bounds": [0.0, 0.0, 200.0, 200.0]},
+    "obstacles": [{"footprint": [[80.0, 80.0], [120.0, 80.0], [120.0, 120.0], [80.0, 120.0]], "height": 40.0}],
+    "uavs": {"count": 2, "altitude_m": 60.0, "speed_mps": 12.0, "start": [[20.0, 20.0, 0.8], [180.0, 20.0, 2.3]]},
+    "targets": {"count": 3, "max_speed_mps": 2.0, "positions": [[30.0, 40.0], [150.0, 60.0], [100.0, 170.0]]},
+    "planner": {"kind": "straight"},
+}
+
+
+@pytest.fixture(scope="module")
+def small():
+    return from_dict(DOC)
+
+
+def test_real_inprocess_run_audits_ok(small, tmp_path):
+    res = run_inprocess(small, tmp_path)
+    rep = audit(res.log_path)
+    assert rep.ok, rep.text()
+    assert rep.violations == [] and rep.breaches == []
+    # Every set of every UAV checked against every target at every step.
+    assert rep.checks == small.steps * small.uavs.count * 2 * small.targets.count
+    assert rep.messages["truth"] == small.steps and rep.messages["fused"] == small.steps * small.uavs.count
+    assert all(p is not None and p > 0 for p in rep.phi)
+
+
+def write_log(path: Path, scenario, fused_sets, truth_xy, phi=None):
+    """One step of a log by hand: truth, and a Fused of UAV 0 with the given sets."""
+    targets, zbar = fused_sets
+    est = E.SetEstimate(targets, zbar)
+    with open(path, "wb") as f:
+        w = LogWriter(f, "handmade", scenario.to_toml())
+        w.set_period(scenario.period_s)
+        truth = Truth(0, 0.0, tuple((j, x, y) for j, (x, y) in enumerate(truth_xy)), ((0, 20.0, 20.0, 60.0, 0.8),))
+        w.write(keys.WORLD_TRUTH, 0, truth.encode())
+        e = Estimate(0, 0, 20.0, 20.0, 0.8, targets, zbar)
+        w.write(keys.estimate(0), 0, e.encode())
+        value = E.phi(est, scenario.planner.alpha) if phi is None else phi
+        fu = Fused(0, 0, 20.0, 20.0, 0.8, targets, zbar, phi=value, fov=box(0, 0, 10, 10))
+        w.write(keys.fused(0), 0, fu.encode())
+        w.finish()
+
+
+def one_uav(small):
+    d = dict(DOC, steps=1)
+    d["uavs"] = dict(DOC["uavs"], count=1, start=[[20.0, 20.0, 0.8]])
+    return from_dict(d)
+
+
+def test_a_correct_handmade_log_is_ok(small, tmp_path):
+    sc = one_uav(small)
+    path = tmp_path / "ok.mcap"
+    write_log(path, sc, ({0: box(25, 35, 35, 45)}, box(0, 0, 200, 200).difference(box(0, 0, 50, 50))),
+              sc.targets.positions)
+    rep = audit(path)
+    assert rep.ok, rep.text()
+    assert rep.checks == 2 * 3
+    p = subprocess.run([SETFLEET, "check", str(path)], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0 and "result     OK" in p.stdout
+
+
+def test_a_fused_zbar_that_excludes_a_true_target_is_a_violation(small, tmp_path):
+    sc = one_uav(small)
+    path = tmp_path / "bad.mcap"
+    # Target 1 at (150, 60) is undetected, but Zbar leaves out x > 140.
+    zbar = box(0, 0, 140, 200)
+    write_log(path, sc, ({0: box(25, 35, 35, 45)}, zbar), sc.targets.positions)
+    rep = audit(path)
+    assert not rep.ok
+    fused = [v for v in rep.violations if v.kind == "fused"]
+    assert [(v.step, v.uav, v.target) for v in fused] == [(0, 0, 1)]
+    assert fused[0].distance_m == pytest.approx(10.0)
+    p = subprocess.run([SETFLEET, "check", str(path)], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 1
+    assert "VIOLATION step 0 uav 0 fused: target 1" in p.stdout
+
+
+def test_an_empty_set_for_a_detected_target_is_a_violation(small, tmp_path):
+    sc = one_uav(small)
+    path = tmp_path / "empty.mcap"
+    write_log(path, sc, ({0: MultiPolygon()}, box(0, 0, 200, 200)), sc.targets.positions)
+    rep = audit(path)
+    assert {(v.kind, v.target) for v in rep.violations} == {("estimate", 0), ("fused", 0)}
+
+
+def test_a_phi_mismatch_is_a_breach(small, tmp_path):
+    sc = one_uav(small)
+    path = tmp_path / "phi.mcap"
+    sets = ({0: box(25, 35, 35, 45)}, box(0, 0, 200, 200))
+    write_log(path, sc, sets, sc.targets.positions, phi=E.phi(E.SetEstimate(*sets), 1.0) * 1.01)
+    rep = audit(path)
+    assert rep.violations == [] and not rep.ok
+    assert len(rep.breaches) == 1 and "phi" in rep.breaches[0]
+    p = subprocess.run([SETFLEET, "check", str(path)], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 1 and "BREACH" in p.stdout
+
+
+def test_not_an_mcap_file_is_a_breach(tmp_path):
+    path = tmp_path / "junk.mcap"
+    path.write_bytes(b"not an mcap file at all")
+    rep = audit(path)
+    assert not rep.ok and rep.breaches
