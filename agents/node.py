@@ -45,7 +45,8 @@ class UavActor(Actor):
         self.links = LinkModel(scenario.faults, scenario.seed)
         self.planner = make_planner(scenario, uav)
         self.neighbours = graph.neighbours(scenario.comms, scenario.uavs.count, uav)
-        self.live = set(self.neighbours)
+        self.live = set(self.neighbours)  # alive, by liveliness
+        self.waiting_for: set[int] = set()  # neighbours served at this step
         x, y, h = scenario.uavs.start[uav]
         self.pose = Pose(x, y, h)
         self.sets = E.initial(free)  # predicted k|k-1
@@ -57,6 +58,16 @@ class UavActor(Actor):
         self.known: dict[int, Neighbour] = {}  # last delivered pose and plan per neighbour
         self.plan: tuple[tuple[float, float], ...] = ()
         self.fov = None
+        self.resyncs = 0
+        # Faults of [faults] that concern this UAV. At a kill it halts after its fused
+        # sets of the step before; at a freeze it pauses once its state is out. Either
+        # way the executor (or the supervisor) does the rest at a point that does not
+        # depend on timing: kill, or stop and later resume.
+        f = scenario.faults
+        self.kill_at = min((k.at_step for k in f.kills if k.uav == uav), default=None)
+        self.freeze_at = {fr.at_step for fr in f.freezes if fr.uav == uav}
+        self.paused = False
+        self.held: list[tuple[str, bytes]] = []
 
     # --- actor interface ------------------------------------------------------------
     def subscriptions(self) -> list[str]:
@@ -69,9 +80,24 @@ class UavActor(Actor):
     def done(self) -> bool:
         return self.phase == "done"
 
+    @property
+    def halted(self) -> bool:
+        """Waiting to be killed: nothing more will come from this UAV."""
+        return self.phase == "halted"
+
     def start(self, out: Outbox) -> None:
+        if self.kill_at == 0:
+            self.phase = "halted"
+            return
         self.phase = "detections"
         self._publish_state(out)
+
+    def resume(self, out: Outbox) -> None:
+        """Back from a freeze: what arrived meanwhile is handled now, in order."""
+        self.paused = False
+        held, self.held = self.held, []
+        for key, payload in held:
+            self.on_message(key, payload, out)
 
     def on_peer(self, name: str, alive: bool, out: Outbox) -> None:
         if not name.startswith("uav/"):
@@ -86,6 +112,9 @@ class UavActor(Actor):
             self._try_fuse(out)
 
     def on_message(self, key: str, payload: bytes, out: Outbox) -> None:
+        if self.paused:
+            self.held.append((key, payload))
+            return
         try:
             msg = decode_for_key(key, payload)
         except ProtocolError as exc:
@@ -98,9 +127,14 @@ class UavActor(Actor):
                 self.reject(key, f"UAV {msg.uav} is not a neighbour")
             elif msg.step < self.k - self.scenario.faults.delay_steps:
                 self.reject(key, f"estimate of step {msg.step} is stale (now {self.k})")
+            elif msg.step >= self.scenario.steps:
+                self.reject(key, f"estimate of step {msg.step}, past the run's last step")
             elif msg.step > self.k + 1:
-                # In lockstep a neighbour is never more than one step ahead.
-                self.reject(key, f"estimate of step {msg.step} is from the future (now {self.k})")
+                # A served neighbour is never more than one step ahead: this UAV was left
+                # behind (frozen, or its state came too late). Catch up instead of waiting.
+                self._resync(msg.step + 2, out)
+                if msg.step >= self.k - self.scenario.faults.delay_steps:
+                    self.inbox[msg.step][msg.uav] = msg
             elif msg.step in self.inbox and msg.uav in self.inbox[msg.step]:
                 self.reject(key, f"second estimate from UAV {msg.uav} for step {msg.step}")
             else:
@@ -113,6 +147,9 @@ class UavActor(Actor):
     def _publish_state(self, out: Outbox) -> None:
         z = self.scenario.uavs.altitude_m
         out.publish(keys.state(self.uav), State(self.k, self.uav, self.pose.x, self.pose.y, z, self.pose.heading).encode())
+        if self.k in self.freeze_at:
+            self.freeze_at.discard(self.k)
+            self.paused = True
 
     def _on_detections(self, msg: Detections, out: Outbox) -> None:
         if self.phase != "detections" or msg.step != self.k:
@@ -121,6 +158,7 @@ class UavActor(Actor):
         p, z = self.pose, self.scenario.uavs.altitude_m
         self.fov = self.sensor.visible(p.x, p.y, z, p.heading)
         boxes = [(d.target, _box(d.box)) for d in msg.detections]
+        self.waiting_for = set(msg.served) & set(self.neighbours) if msg.served else set(self.neighbours)
         self.local = E.correct(self.sets, self.fov, boxes, self.free)
         out.publish(keys.estimate(self.uav), self._estimate(Estimate, self.local).encode())
         self.phase = "neighbours"
@@ -134,7 +172,7 @@ class UavActor(Actor):
         if self.phase != "neighbours":
             return
         got = self.inbox.get(self.k, {})
-        if any(j not in got for j in self.live):
+        if any(j not in got for j in self.waiting_for & self.live):
             return
         k = self.k
         received: list[E.SetEstimate] = []
@@ -158,8 +196,6 @@ class UavActor(Actor):
                 self._remember(msg)
                 links.append(Link(j, "delivered"))
         for msg in sorted(self.late.pop(k, []), key=lambda m: (m.uav, m.step)):
-            if msg.uav not in self.live:
-                continue
             # Sets of step k - d hold the targets at k - d: predict them to k first.
             received.append(E.predict(E.SetEstimate(msg.targets, msg.undetected), self.motion, k - msg.step))
             self._remember(msg)
@@ -175,10 +211,26 @@ class UavActor(Actor):
         if k == self.scenario.steps - 1:
             self.phase = "done"
             return
+        if self.kill_at == k + 1:
+            self.phase = "halted"
+            return
         u = self.scenario.uavs
         self.pose = step(self.pose, plan.turns[0], u.speed_mps, self.scenario.period_s, u.max_turn_rad)
         self.sets = E.predict(fused, self.motion)
         self.k += 1
+        self.phase = "detections"
+        self._publish_state(out)
+
+    def _resync(self, target: int, out: Outbox) -> None:
+        """Jump to step ``target``: the sets predicted forward, the pose held, step abandoned."""
+        if target <= self.k or target >= self.scenario.steps or self.phase == "done":
+            return
+        log.warning("%s: behind at step %d, catching up to step %d", self.name, self.k, target)
+        self.sets = E.predict(self.sets, self.motion, target - self.k)
+        self.k = target
+        self.resyncs += 1
+        for s in [s for s in self.inbox if s < target - self.scenario.faults.delay_steps]:
+            del self.inbox[s]
         self.phase = "detections"
         self._publish_state(out)
 

@@ -30,6 +30,10 @@ from world.scenario import Scenario
 from world.sensor import SensorModel, shadow
 
 DEFAULT_CELL_M = 4.0
+# Where a cell's sample point lies in the cell, as a fraction of its side: a little off
+# the centre, so that round coordinates (building walls, the area's border, at which
+# the estimator leaves slivers of zero area) never fall exactly on a sample row.
+SAMPLE_X, SAMPLE_Y = 0.5 + 0.0137, 0.5 + 0.0291
 
 
 @dataclass(frozen=True)
@@ -69,7 +73,11 @@ def overlap(a: Window, b: Window) -> tuple[slice, slice, slice, slice] | None:
 
 
 class Grid:
-    """Square cells of ``cell`` metres over ``bounds``; row index along y, column along x."""
+    """Square cells of ``cell`` metres over ``bounds``; row index along y, column along x.
+
+    A cell belongs to a set when its sample point (``SAMPLE_X``, ``SAMPLE_Y`` of the
+    way across) does.
+    """
 
     def __init__(self, bounds: tuple[float, float, float, float], cell: float = DEFAULT_CELL_M):
         xmin, ymin, xmax, ymax = bounds
@@ -77,22 +85,22 @@ class Grid:
         self.cols = max(1, math.ceil((xmax - xmin) / cell - 1e-9))
         self.rows = max(1, math.ceil((ymax - ymin) / cell - 1e-9))
         self.cell_area = cell * cell
-        xs = self.x0 + (np.arange(self.cols) + 0.5) * cell
-        ys = self.y0 + (np.arange(self.rows) + 0.5) * cell
+        xs = self.x0 + (np.arange(self.cols) + SAMPLE_X) * cell
+        ys = self.y0 + (np.arange(self.rows) + SAMPLE_Y) * cell
         self.xs, self.ys = xs, ys
-        # Cells whose centre lies in the area (the last row / column may stick out).
+        # Cells whose sample lies in the area (the last row / column may stick out).
         self.inside = (ys <= ymax)[:, None] & (xs <= xmax)[None, :]
 
     # --- indices ------------------------------------------------------------------
     def col_range(self, xlo: float, xhi: float) -> tuple[int, int]:
         """Columns whose centre may lie in [xlo, xhi], clipped to the grid."""
-        c0 = math.floor((xlo - self.x0) / self.cell - 0.5)
-        c1 = math.ceil((xhi - self.x0) / self.cell - 0.5) + 1
+        c0 = math.floor((xlo - self.x0) / self.cell - SAMPLE_X)
+        c1 = math.ceil((xhi - self.x0) / self.cell - SAMPLE_X) + 1
         return max(0, c0), min(self.cols, c1)
 
     def row_range(self, ylo: float, yhi: float) -> tuple[int, int]:
-        r0 = math.floor((ylo - self.y0) / self.cell - 0.5)
-        r1 = math.ceil((yhi - self.y0) / self.cell - 0.5) + 1
+        r0 = math.floor((ylo - self.y0) / self.cell - SAMPLE_Y)
+        r1 = math.ceil((yhi - self.y0) / self.cell - SAMPLE_Y) + 1
         return max(0, r0), min(self.rows, r1)
 
     def window_of(self, bounds: tuple[float, float, float, float]) -> tuple[int, int, int, int]:
@@ -111,9 +119,9 @@ class Grid:
             return np.zeros((max(nr, 0), max(nc, 0)), dtype=bool)
         ax, ay, bx, by = edges[:, 0], edges[:, 1], edges[:, 2], edges[:, 3]
         lo, hi = np.minimum(ay, by), np.maximum(ay, by)
-        # Rows whose centre y is in [lo, hi): half-open, so a vertex on a row counts once.
-        rs = np.ceil((lo - self.y0) / self.cell - 0.5).astype(np.int64)
-        re = np.ceil((hi - self.y0) / self.cell - 0.5).astype(np.int64)
+        # Rows whose sample y is in [lo, hi): half-open, so a vertex on a row counts once.
+        rs = np.ceil((lo - self.y0) / self.cell - SAMPLE_Y).astype(np.int64)
+        re = np.ceil((hi - self.y0) / self.cell - SAMPLE_Y).astype(np.int64)
         rs = np.maximum(rs, r0)
         re = np.minimum(re, r1)
         n = re - rs
@@ -125,18 +133,18 @@ class Grid:
         idx = np.repeat(np.arange(len(n)), n)
         offs = np.arange(tot) - np.repeat(np.cumsum(n) - n, n)
         rows = rs[idx] + offs
-        yc = self.y0 + (rows + 0.5) * self.cell
+        yc = self.y0 + (rows + SAMPLE_Y) * self.cell
         axi, ayi = ax[idx], ay[idx]
         xc = axi + (yc - ayi) * (bx[idx] - axi) / (by[idx] - ayi)
-        # First column whose centre is strictly right of the crossing.
-        cf = np.floor((xc - self.x0) / self.cell - 0.5).astype(np.int64) + 1
+        # First column whose sample is strictly right of the crossing.
+        cf = np.floor((xc - self.x0) / self.cell - SAMPLE_X).astype(np.int64) + 1
         cf = np.clip(cf, c0, c1) - c0
         flat = (rows - r0) * (nc + 1) + cf
         acc = np.bincount(flat, minlength=nr * (nc + 1)).reshape(nr, nc + 1)
         return (np.cumsum(acc, axis=1)[:, :nc] & 1).astype(bool)
 
     def rasterise(self, g: BaseGeometry, window: tuple[int, int, int, int] | None = None) -> np.ndarray:
-        """The cells of the window (default: the whole grid) whose centre is in g."""
+        """The cells of the window (default: the whole grid) whose sample point is in g."""
         r0, r1, c0, c1 = window if window is not None else (0, self.rows, 0, self.cols)
         if g.is_empty:
             return np.zeros((r1 - r0, c1 - c0), dtype=bool)
@@ -148,6 +156,23 @@ class Grid:
             return EMPTY_WINDOW
         w = self.window_of(g.bounds)
         return Window(w[0], w[2], self.rasterise(g, w))
+
+    def box_mean(self, mask: np.ndarray, radius: int, outside: float = 1.0) -> np.ndarray:
+        """Mean of the mask over the (2 radius + 1)^2 cells around each cell (outside the
+        grid counts as ``outside``), by an integral image."""
+        n = 2 * radius + 1
+        pad = np.full((self.rows + 2 * radius, self.cols + 2 * radius), outside, dtype=np.float64)
+        pad[radius : radius + self.rows, radius : radius + self.cols] = mask
+        s = np.zeros((pad.shape[0] + 1, pad.shape[1] + 1))
+        s[1:, 1:] = pad.cumsum(axis=0).cumsum(axis=1)
+        return (s[n:, n:] - s[:-n, n:] - s[n:, :-n] + s[:-n, :-n]) / (n * n)
+
+    def coarse_count(self, mask: np.ndarray, factor: int) -> np.ndarray:
+        """Blocks of factor x factor cells: how many cells of the block are in the mask."""
+        rr, cc = math.ceil(self.rows / factor), math.ceil(self.cols / factor)
+        pad = np.zeros((rr * factor, cc * factor), dtype=np.int32)
+        pad[: self.rows, : self.cols] = mask
+        return pad.reshape(rr, factor, cc, factor).sum(axis=(1, 3))
 
     def coarse_any(self, mask: np.ndarray, factor: int) -> np.ndarray:
         """Blocks of factor x factor cells: True where any cell of the block is."""

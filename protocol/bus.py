@@ -69,14 +69,11 @@ class Actor(ABC):
 class InMemoryBus:
     """A single-process, deterministic bus: FIFO delivery, actors served in order.
 
-    ``intercept(actor, key, payload)`` may veto a publication (return False): the
-    executor uses it to kill an actor at a chosen point.
     """
 
-    def __init__(self, actors: list[Actor], intercept: Callable[[Actor, str, bytes], bool] | None = None):
+    def __init__(self, actors: list[Actor]):
         self.actors = list(actors)
         self.queue: deque[tuple[str, bytes]] = deque()
-        self.intercept = intercept
         self.delivered = 0
         self.published = 0
         self._dead: list[Actor] = []
@@ -87,8 +84,6 @@ class InMemoryBus:
         class _Out:
             def publish(self, key: str, payload: bytes) -> None:
                 if actor in bus._dead:
-                    return
-                if bus.intercept is not None and not bus.intercept(actor, key, payload):
                     return
                 actor.published += 1
                 bus.published += 1
@@ -101,9 +96,21 @@ class InMemoryBus:
         if actor in self._dead:
             return
         self._dead.append(actor)
-        self.actors.remove(actor)
-        for other in list(self.actors):
-            other.on_peer(actor.name, False, self.outbox(other))
+        self.detach(actor)
+
+    def detach(self, actor: Actor) -> None:
+        """Cut off (a freeze past the lease): peers see it die, it receives nothing."""
+        if actor in self.actors:
+            self.actors.remove(actor)
+            for other in list(self.actors):
+                other.on_peer(actor.name, False, self.outbox(other))
+
+    def attach(self, actor: Actor) -> None:
+        """Back on the bus after a detach: peers see it come alive."""
+        if actor not in self.actors and actor not in self._dead:
+            for other in list(self.actors):
+                other.on_peer(actor.name, True, self.outbox(other))
+            self.actors.append(actor)
 
     def run(self, on_delivery: Callable[[str], None] | None = None) -> None:
         for a in list(self.actors):

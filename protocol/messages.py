@@ -220,12 +220,16 @@ class Detections(Message):
     step: int
     uav: int
     detections: tuple[Detection, ...]
+    # The UAVs the world serves at this step: those a UAV waits for estimates from. A
+    # UAV back from a freeze is served again only once it has caught up.
+    served: tuple[int, ...] = ()
 
     def to_json(self) -> dict:
         return {
             "step": self.step,
             "uav": self.uav,
             "detections": [{"target": d.target, "box": list(d.box)} for d in self.detections],
+            "served": list(self.served),
         }
 
     @classmethod
@@ -246,7 +250,8 @@ class Detections(Message):
                 raise ProtocolError(f"detections[{n}]: target {t} twice")
             seen.add(t)
             dets.append(Detection(t, bx))
-        return cls(_int(_get(d, "step", ""), "step"), _int(_get(d, "uav", ""), "uav"), tuple(dets))
+        served = tuple(sorted({_int(u, "served") for u in _list(d.get("served", []), "served")}))
+        return cls(_int(_get(d, "step", ""), "step"), _int(_get(d, "uav", ""), "uav"), tuple(dets), served)
 
 
 Detections.SCHEMA = _schema(
@@ -262,6 +267,7 @@ Detections.SCHEMA = _schema(
                 "required": ["target", "box"],
             },
         },
+        "served": {"type": "array", "items": _INT},
     },
     ["step", "uav", "detections"],
 )

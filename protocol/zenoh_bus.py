@@ -125,6 +125,8 @@ class ZenohBus:
 
         signal.signal(signal.SIGINT, handler)
         signal.signal(signal.SIGTERM, handler)
+        # A SIGCONT after a freeze: the actor picks up what it held meanwhile.
+        signal.signal(signal.SIGCONT, lambda signum, frame: self.inbox.put(("resume", None, None, None)))
 
     def run(self) -> None:
         prefix = keys.prefix(self.run_id)
@@ -168,6 +170,10 @@ class ZenohBus:
             except queue.Empty:
                 if started:
                     self.actor.on_tick(time.monotonic(), self)
+                continue
+            if item[0] == "resume":
+                if started and hasattr(self.actor, "resume"):
+                    self.actor.resume(self)
                 continue
             if item[0] == "peer":
                 name = keys.relative(self.run_id, item[1])

@@ -2,8 +2,10 @@
 
 Deterministic (FIFO delivery, actors in a fixed order), so the same scenario and seed
 give byte-identical logs; used by tests and benchmarks, and by ``--executor
-inprocess``. Kills of ``[faults]`` take a UAV out right after it publishes its fused
-sets of the step before, the same point at which the supervisor kills a process.
+inprocess``. The faults of ``[faults]`` that are about processes are emulated at the
+points the UAV itself marks: a kill removes it once it has halted; a freeze cuts it
+off the bus once it has paused (its peers see it die, what is sent meanwhile is lost,
+as past a Zenoh lease) and puts it back when the world reaches the end of the freeze.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from typing import Callable
 
 from agents.node import UavActor
 from protocol import keys
-from protocol.bus import Actor, InMemoryBus
+from protocol.bus import InMemoryBus
 from tools.recorder import RecorderActor
 from world.node import WorldActor
 from world.scenario import Scenario
@@ -29,6 +31,7 @@ class InProcessResult:
     published: int
     recorded: int
     rejected: dict[str, int]
+    uavs: list[UavActor]
 
 
 def run_inprocess(
@@ -38,41 +41,40 @@ def run_inprocess(
     on_step: Callable[[int], None] | None = None,
     tap=None,
 ) -> InProcessResult:
+    out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     log_path = out_dir / "log.mcap"
+    thaw_at = {f.uav: f.at_step + f.steps for f in scenario.faults.freezes}
     with open(log_path, "wb") as f:
         recorder = RecorderActor(scenario, run_id, f, on_message=tap)
         world = WorldActor(scenario)
         uavs = [UavActor(scenario, i) for i in range(scenario.uavs.count)]
-        kill_after = {k.uav: k.at_step - 1 for k in scenario.faults.kills}
-        doomed: list[Actor] = []
-
-        def intercept(actor: Actor, key: str, payload: bytes) -> bool:
-            if actor in doomed:
-                return False
-            if isinstance(actor, UavActor) and actor.uav in kill_after:
-                if kill_after[actor.uav] < 0 or (key == keys.fused(actor.uav) and actor.k == kill_after[actor.uav]):
-                    doomed.append(actor)
-                    return kill_after[actor.uav] >= 0  # the fused message itself goes out
-            return True
-
-        bus = InMemoryBus([world, *uavs, recorder], intercept=intercept)
+        bus = InMemoryBus([world, *uavs, recorder])
+        frozen: list[UavActor] = []
         t0 = time.perf_counter()
         last = -1
 
-        def on_delivery(key: str) -> None:
+        def after_delivery(key: str) -> None:
             nonlocal last
-            for a in list(doomed):
-                if a in bus.actors:
-                    bus.kill(a)
+            for u in uavs:
+                if u.halted:
+                    bus.kill(u)
+                elif u.paused and u not in frozen and u in bus.actors:
+                    frozen.append(u)
+                    bus.detach(u)
+            for u in list(frozen):
+                if world.k >= thaw_at[u.uav]:
+                    frozen.remove(u)
+                    bus.attach(u)
+                    u.resume(bus.outbox(u))
             if on_step is not None and key == keys.WORLD_TRUTH and world.k != last:
                 last = world.k
                 on_step(world.k)
 
-        bus.run(on_delivery)
+        bus.run(after_delivery)
         wall = time.perf_counter() - t0
         recorder.close()
     rejected: Counter[str] = Counter()
     for a in [world, *uavs, recorder]:
         rejected.update(a.rejected)
-    return InProcessResult(log_path, wall, bus.published, recorder.recorded, dict(rejected))
+    return InProcessResult(log_path, wall, bus.published, recorder.recorded, dict(rejected), uavs)

@@ -24,9 +24,7 @@ import json
 import os
 import select
 import shutil
-import socket
 import subprocess
-import sys
 import tempfile
 import time
 import urllib.parse
@@ -37,6 +35,8 @@ from pathlib import Path
 from typing import IO, Callable, Iterator
 
 import numpy as np
+
+from tools.rerun_map import free_port, quiet_env, rerun_binary
 
 CHROMIUM_NAMES = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
 
@@ -55,34 +55,6 @@ def find_chromium() -> str | None:
         if p:
             return p
     return None
-
-
-def rerun_binary() -> str:
-    """The viewer binary shipped by the rerun-sdk wheel (what ``.venv/bin/rerun`` execs)."""
-    env = os.environ.get("RERUN_CLI_PATH")
-    if env:
-        return env
-    import rerun_cli  # part of rerun-sdk
-
-    p = Path(rerun_cli.__file__).parent / ("rerun.exe" if sys.platform.startswith("win") else "rerun")
-    if not p.exists():
-        raise ScreenshotError(f"no rerun binary at {p}")
-    return str(p)
-
-
-def free_port() -> int:
-    """A port free on 127.0.0.1 right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _quiet_env() -> dict[str, str]:
-    env = dict(os.environ)
-    # rerun's analytics pipeline switches itself off when CI is set (rerun-sdk 0.41,
-    # re_analytics native/pipeline.rs), whatever the config file says.
-    env.setdefault("CI", "1")
-    return env
 
 
 # --- the viewer --------------------------------------------------------------------
@@ -123,7 +95,7 @@ def serve_rrd(rrd: str | Path, web_port: int = 0, grpc_port: int = 0, timeout: f
     cmd = [rerun_binary(), "--bind", "127.0.0.1", "--serve-web", "--web-viewer-port", str(web_port),
            "--port", str(grpc_port), str(rrd)]
     proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log or subprocess.DEVNULL,
-                            stderr=log or subprocess.DEVNULL, env=_quiet_env())
+                            stderr=log or subprocess.DEVNULL, env=quiet_env())
     try:
         web = f"http://127.0.0.1:{web_port}"
         _wait_http(web + "/", proc, timeout)
@@ -201,7 +173,7 @@ class Browser:
         self.proc = subprocess.Popen(
             [shutil.which("bash") or "/bin/bash", "-c", shell, exe, *chromium_flags(self._tmp.name, width, height)],
             pass_fds=(cmd_r, rep_w), stdin=subprocess.DEVNULL, stdout=log or subprocess.DEVNULL,
-            stderr=log or subprocess.DEVNULL, env=_quiet_env(),
+            stderr=log or subprocess.DEVNULL,
         )
         os.close(cmd_r)
         os.close(rep_w)
@@ -276,6 +248,11 @@ class Browser:
                     return e
             self.events.append(self._read_message(deadline))
 
+    def evaluate(self, expression: str):
+        """The value of a JavaScript expression in the page (None if it threw)."""
+        r = self.call("Runtime.evaluate", {"expression": expression, "returnByValue": True})
+        return None if "exceptionDetails" in r else r.get("result", {}).get("value")
+
     def screenshot(self, tries: int = 20) -> bytes:
         for _ in range(tries):
             try:
@@ -338,6 +315,11 @@ def is_blank(img: np.ndarray) -> bool:
     return counts.max() / len(sample) > 0.97
 
 
+# The Rerun web viewer's page shows its canvas once the app has started.
+_CANVAS_SHOWN = "(() => { const c = document.getElementById('the_canvas_id'); " \
+                "return !!c && !c.classList.contains('hidden'); })()"
+
+
 def capture(url: str, out: str | Path | None = None, *, ready: Callable[[np.ndarray], bool] | None = None,
             timeout: float = 90.0, settle: float = 1.0, width: int = 1600, height: int = 1000,
             executable: str | None = None) -> bytes:
@@ -350,6 +332,10 @@ def capture(url: str, out: str | Path | None = None, *, ready: Callable[[np.ndar
     with Browser(executable, width, height) as b:
         b.open(url)
         t_end = time.monotonic() + timeout
+        # A screenshot of a busy page costs seconds of its CPU: wait for the app's canvas
+        # to be shown (a cheap question) before the first one.
+        while time.monotonic() < t_end and not b.evaluate(_CANVAS_SHOWN):
+            time.sleep(0.5)
         seen = 0
         while True:
             png = b.screenshot()

@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import os
 import queue
+import re
 import secrets
 import signal
 import socket
@@ -32,6 +33,7 @@ from tools.progress import StepBar
 from world.scenario import Scenario
 
 STALL_TIMEOUT_S = 60.0
+_STEP = re.compile(rb'^\{"step":(\d{1,9}),')  # our encoders put the step first
 RECORDER_GRACE_S = 15.0
 ESCALATION_S = (3.0, 2.0)  # after SIGINT, after SIGTERM
 
@@ -126,9 +128,9 @@ def run_processes(sc: Scenario, out: Path, run_id: str, args) -> ProcessesResult
     (out / "pids.json").write_text(json.dumps({p.name: p.popen.pid for p in procs}, indent=1), encoding="utf-8")
     error: str | None = None
     interrupted = False
-    first_step_at: float | None = None
+    progress = Progress()
     try:
-        first_step_at, error = _supervise(sc, run_id, procs, own, quiet, t0)
+        error = _supervise(sc, run_id, procs, own, quiet, progress)
     except KeyboardInterrupt:
         interrupted = True
     except zenoh.ZError as exc:
@@ -136,7 +138,12 @@ def run_processes(sc: Scenario, out: Path, run_id: str, args) -> ProcessesResult
 
     finally:
         _shutdown(procs)
-    wall = time.perf_counter() - (first_step_at if first_step_at is not None else t0)
+    # The stepping: from the first fused sets to the last, plus the first step itself.
+    first_step_at, last_step_at = progress.first_at, progress.last_at
+    if first_step_at is not None and last_step_at is not None and last_step_at > first_step_at:
+        wall = (last_step_at - first_step_at) * progress.steps / max(1, progress.steps - 1)
+    else:
+        wall = time.perf_counter() - t0
     result = _collect(out, procs, wall, (first_step_at - t0) if first_step_at else None)
     if interrupted:
         raise KeyboardInterrupt
@@ -145,7 +152,14 @@ def run_processes(sc: Scenario, out: Path, run_id: str, args) -> ProcessesResult
     return result
 
 
-def _supervise(sc: Scenario, run_id: str, procs: list[Proc], own: ZenohOptions, quiet: bool, t0: float):
+@dataclass
+class Progress:
+    first_at: float | None = None  # perf_counter of the first fused message
+    last_at: float | None = None
+    steps: int = 0  # fused steps seen from the slowest live UAV
+
+
+def _supervise(sc: Scenario, run_id: str, procs: list[Proc], own: ZenohOptions, quiet: bool, progress: Progress) -> str | None:
     by_name = {p.name: p for p in procs}
     kills = {k.uav: k.at_step for k in sc.faults.kills}
     freezes = {f.uav: f for f in sc.faults.freezes}
@@ -155,43 +169,55 @@ def _supervise(sc: Scenario, run_id: str, procs: list[Proc], own: ZenohOptions, 
     for uav, at in kills.items():
         if at == 0:
             _kill(by_name[f"uav/{uav}"])
-    first_step_at = None
     last_progress = time.monotonic()
     # Our own session opens only now, after every child is spawned.
     with zenoh.open(session_config(own)) as session, StepBar(sc.steps, enabled=not quiet) as bar:
         sub = session.declare_subscriber(
-            keys.full(run_id, "uav/*/fused"), lambda s: q.put(str(s.key_expr))
+            keys.full(run_id, "uav/*/*"), lambda s: q.put((str(s.key_expr), bytes(s.payload.to_bytes()[:48])))
         )
         while True:
             try:
-                key = q.get(timeout=0.1)
+                key, head = q.get(timeout=0.1)
             except queue.Empty:
-                key = None
-            if key is not None:
-                _, uav = keys.parse(keys.relative(run_id, key))
-                steps_seen[uav] = steps_seen.get(uav, -1) + 1
-                k = steps_seen[uav]
-                if first_step_at is None:
-                    first_step_at = time.perf_counter()
+                key, head = None, b""
+            rest = keys.relative(run_id, key) if key is not None else None
+            try:
+                kind, uav = keys.parse(rest) if rest else (None, None)
+            except ValueError:  # a stranger's key: the receivers count it, we ignore it
+                kind, uav = None, None
+            m = _STEP.match(head)
+            k = int(m.group(1)) if m else None
+            if k is None:
+                kind = None  # not ours to judge; the receivers reject it
+            if kind == "fused":
+                steps_seen[uav] = max(steps_seen.get(uav, -1), k)
+                now = time.perf_counter()
+                progress.first_at = progress.first_at or now
+                progress.last_at = now
+                progress.steps = max(progress.steps, k + 1)
                 last_progress = time.monotonic()
-                bar.update(min(steps_seen.values()) if len(steps_seen) else 0)
+                bar.update(min(steps_seen.values()))
                 if kills.get(uav) == k + 1:
                     _kill(by_name[f"uav/{uav}"])
-                f = freezes.get(uav)
-                if f is not None and k + 1 == f.at_step and not by_name[f"uav/{uav}"].stopped and uav not in thawed:
-                    _signal(by_name[f"uav/{uav}"], signal.SIGSTOP)
-                    by_name[f"uav/{uav}"].stopped = True
                 for j, f in freezes.items():
                     p = by_name[f"uav/{j}"]
                     if p.stopped and max(steps_seen.values()) + 1 >= f.at_step + f.steps:
                         _signal(p, signal.SIGCONT)
                         p.stopped = False
                         thawed.add(j)
+            elif kind == "state":
+                # A freeze lands once the UAV's state for the step is out, so that
+                # nothing it published is lost in its stopped send queue.
+                f = freezes.get(uav)
+                p = by_name[f"uav/{uav}"]
+                if f is not None and k == f.at_step and not p.stopped and uav not in thawed:
+                    _signal(p, signal.SIGSTOP)
+                    p.stopped = True
             for p in procs:
                 rc = p.popen.poll()
                 if rc is not None and p.required and rc != 0:
                     sub.undeclare()
-                    return first_step_at, f"{p.name} exited with status {rc} before the run ended; see {p.log_path}"
+                    return f"{p.name} exited with status {rc} before the run ended; see {p.log_path}"
             fleet_done = all(p.popen.poll() is not None for p in procs if p.name != "recorder")
             if fleet_done:
                 rec = by_name["recorder"]
@@ -201,10 +227,10 @@ def _supervise(sc: Scenario, run_id: str, procs: list[Proc], own: ZenohOptions, 
                     pass
                 bar.update(sc.steps - 1)
                 sub.undeclare()
-                return first_step_at, None
+                return None
             if time.monotonic() - last_progress > STALL_TIMEOUT_S and not any(p.stopped for p in procs):
                 sub.undeclare()
-                return first_step_at, f"no progress for {STALL_TIMEOUT_S:.0f} s; see the logs in {procs[0].log_path.parent}"
+                return f"no progress for {STALL_TIMEOUT_S:.0f} s; see the logs in {procs[0].log_path.parent}"
 
 
 def _signal(p: Proc, sig: int) -> None:

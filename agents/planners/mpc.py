@@ -1,0 +1,303 @@
+r"""The paper's cooperative MPC (section 4), and its one-step version "greedy".
+
+Problem (eqs 17-18)
+    UAV i chooses the heading changes :math:`(u_{\ell,k+1}, \dots, u_{\ell,k+h})` of itself
+    and of each neighbour :math:`\ell \in \bar N_i` that minimise its predicted
+    :math:`\Phi(Z_{i,k+h}, \bar Z_{i,k+h})` plus the exploration term of section 4.2,
+    and applies only its own first input (receding horizon). Each input is one of
+    ``planner.headings`` heading changes spread evenly over [-max_turn, max_turn].
+
+Prediction (eqs 19-21), see :mod:`agents.criterion`
+    Zbar loses every cell seen by some UAV of the team at some step of the horizon
+    (eq 19); detected sets follow eq 21 (criterion ``paper``) or the FoV-aware worst
+    case of the ``tracking`` criterion. Sets and visible footprints (with the shadows
+    of eq 15) are rasterised on a grid of ``CELL_M`` cells (:mod:`agents.raster`): the
+    prediction path compares candidates, it guarantees nothing, while the estimator
+    stays exact and outer.
+
+Exploration term (section 4.2)
+    :math:`\Phi_{add} = w \sum_{\ell \in \bar N_i} d_{max}(x^{U,P}_{\ell,k+h}, \bar Z_i)`,
+    the largest distance from a UAV's position to a point of Zbar. The paper writes it
+    with the current positions, which no input changes; it is evaluated here at the
+    predicted positions at the end of the horizon, which is what makes it pull. Zbar is
+    taken on blocks of ``BLOCK`` x ``BLOCK`` cells (a block counts when any of its cells
+    is in Zbar), so that slivers the estimator leaves along FoV edges do not matter.
+    The weight is :math:`w = \mathrm{EXPLORE\_WEIGHT} \cdot \alpha \cdot \mathrm{swath}`:
+    coming one metre nearer is worth that fraction of a one-metre-long strip of newly
+    seen Zbar, so the term breaks ties and pulls a UAV out of an explored region
+    (where every candidate sees nothing new) without overriding real coverage.
+
+Minimisation technique
+    Best-response (block coordinate descent) rounds over the team, in the order of UAV
+    ids so that UAVs with the same information reach the same joint choice: each
+    member's inputs are optimised by exhaustive search over its ``headings ** h``
+    sequences (a depth-first walk of its tree of poses, clearing and restoring the
+    cells each node sees) with the other members' inputs fixed; rounds repeat until no
+    member changes or ``ROUNDS`` rounds. Members start from the plan they published
+    (``Neighbour.plan``; this UAV from its own last plan, which is what its neighbours
+    received), snapped to the nearest heading option; a member whose plan is unknown
+    or exhausted flies straight. Ties go to the current sequence, then to the
+    smallest turns. Neighbours last heard of more than ``STALE_STEPS`` ago are left
+    out of the team.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from agents.criterion import TargetForecast, forecast, paper_detected, tracking_step
+from agents.dynamics import Pose, step, turn_towards
+from agents.planners.base import Plan, PlanContext, Planner, rollout
+from agents.raster import Grid, FovRaster, Window, overlap
+from world.scenario import Scenario
+from world.sensor import Camera
+
+CELL_M = 4.0
+BLOCK = 5  # exploration term on blocks of BLOCK x BLOCK cells
+ROUNDS = 2
+EXPLORE_WEIGHT = 0.1
+STALE_STEPS = 10
+EXPLORE_KINDS = ("dmax", "nearest", "voronoi", "mass", "vmass")
+MASS_LENGTH = 100.0
+FRONTIER = 0.0
+FRONTIER_R_M = 12.0
+EXPLORE = "dmax"
+
+
+@dataclass
+class Member:
+    uav: int
+    pose: Pose  # at the planning step k
+    seed: tuple[int, ...]  # heading option indices for k+1 .. k+h
+
+
+@dataclass
+class Leaf:
+    path: tuple[int, ...]
+    seen: float  # cells (or weighted cells) of Zbar newly seen along the path (others' fixed)
+    detected: float  # predicted detected part of Phi at k + h
+    end: Pose
+
+
+class MpcPlanner(Planner):
+    def __init__(self, scenario: Scenario, uav: int, greedy: bool = False, *, cell: float = CELL_M,
+                 rounds: int | None = None, explore: str | None = None, explore_weight: float | None = None,
+                 criterion: str | None = None, horizon: int | None = None):
+        super().__init__(scenario, uav)
+        spec = scenario.planner
+        self.h = 1 if greedy else (horizon or spec.horizon)
+        mt = scenario.uavs.max_turn_rad
+        n = spec.headings
+        self.options = tuple(float(t) for t in np.linspace(-mt, mt, n)) if n > 1 else (0.0,)
+        self.criterion = criterion or spec.criterion
+        explore = explore or EXPLORE
+        explore_weight = EXPLORE_WEIGHT if explore_weight is None else explore_weight
+        rounds = rounds or ROUNDS
+        if explore not in EXPLORE_KINDS:
+            raise ValueError(f"explore must be one of {EXPLORE_KINDS}, got {explore!r}")
+        self.explore = explore
+        self.alpha, self.mu = spec.alpha, spec.mu
+        self.rounds = rounds
+        self.grid = Grid(scenario.bounds, cell)
+        self.fovs = FovRaster(scenario, self.grid)
+        u = scenario.uavs
+        self.speed, self.period, self.max_turn = u.speed_mps, scenario.period_s, u.max_turn_rad
+        self.reach = scenario.targets.max_speed_mps * scenario.period_s
+        wx, wy = scenario.sensor.noise_box_m
+        self.box_area = 4.0 * wx * wy
+        self.w_add = explore_weight * spec.alpha * Camera.from_scenario(scenario).swath_m(u.altitude_m)
+        self.last_plan: tuple[tuple[float, float], ...] = ()
+        self.last_step: int | None = None
+        self.last: dict = {}  # diagnostics of the last call (predicted costs, team, rounds)
+
+    # --- the team and its seeds -------------------------------------------------------
+    def _nearest_option(self, turn: float) -> int:
+        t = max(-self.max_turn, min(self.max_turn, turn))
+        return min(range(len(self.options)), key=lambda i: (abs(self.options[i] - t), abs(self.options[i])))
+
+    def _member(self, uav: int, pose: Pose, at: int, plan: tuple[tuple[float, float], ...], k: int) -> Member:
+        """Bring a pose known at step ``at`` to k along its plan, then seed k+1..k+h from it."""
+        # A plan published with the estimate of step `at` was made at `at` - 1 (its first
+        # position is then the pose itself) or at `at`: tell which by that first position.
+        first = at if plan and math.dist(plan[0], (pose.x, pose.y)) < 0.5 * self.speed * self.period else at + 1
+        where = {first + n: p for n, p in enumerate(plan)}
+        p = pose
+        for t in range(at + 1, k + 1):
+            target = where.get(t)
+            p = step(p, 0.0 if target is None else turn_towards(p, *target), self.speed, self.period, self.max_turn)
+        pk, seed = p, []
+        for t in range(k + 1, k + self.h + 1):
+            target = where.get(t)
+            i = self._nearest_option(0.0 if target is None else turn_towards(p, *target))
+            seed.append(i)
+            p = step(p, self.options[i], self.speed, self.period, self.max_turn)
+        return Member(uav, pk, tuple(seed))
+
+    def _team(self, ctx: PlanContext) -> list[Member]:
+        own_plan = self.last_plan if self.last_step == ctx.step - 1 else ()
+        team = [self._member(self.uav, ctx.pose, ctx.step, own_plan, ctx.step)]
+        # Own last plan was made at k - 1: its first position is the current pose.
+        for n in ctx.neighbours:
+            if n.uav == self.uav or ctx.step - n.step > STALE_STEPS:
+                continue
+            team.append(self._member(n.uav, n.pose, n.step, tuple(n.plan), ctx.step))
+        return sorted(team, key=lambda m: m.uav)
+
+    # --- trees of poses and footprints ------------------------------------------------
+    def _tree(self, pose: Pose) -> dict[tuple[int, ...], tuple[Pose, Window]]:
+        nodes: dict[tuple[int, ...], tuple[Pose, Window]] = {}
+        frontier = [((), pose)]
+        for _ in range(self.h):
+            nxt = []
+            for path, p in frontier:
+                for i, t in enumerate(self.options):
+                    q = step(p, t, self.speed, self.period, self.max_turn)
+                    nodes[path + (i,)] = (q, self.fovs.visible(q.x, q.y, q.heading))
+                    nxt.append((path + (i,), q))
+            frontier = nxt
+        return nodes
+
+    # --- the search ---------------------------------------------------------------------
+    def plan(self, ctx: PlanContext) -> Plan:
+        g = self.grid
+        zbar = g.rasterise(ctx.sets.undetected)
+        if FRONTIER > 0:
+            rad = max(1, round(FRONTIER_R_M / g.cell))
+            weight = zbar * (1.0 + FRONTIER * g.box_mean(~zbar, rad))
+        else:
+            weight = None
+        team = self._team(ctx)
+        trees = {m.uav: self._tree(m.pose) for m in team}
+        targets = [ctx.sets.targets[j] for j in sorted(ctx.sets.targets)]
+        forecasts = [forecast(z, g, self.h, self.reach) for z in targets] if self.criterion == "tracking" else []
+        paper_term = paper_detected([z.area for z in targets], self.mu, self.h)
+        counts = g.coarse_count(zbar, BLOCK)
+        br, bc = np.nonzero(counts)
+        mass = counts[br, bc].astype(float)
+        pts = np.column_stack([g.x0 + (bc + 0.5) * BLOCK * g.cell, g.y0 + (br + 0.5) * BLOCK * g.cell])
+        # Each block belongs to the member nearest to it now (for explore = "voronoi").
+        if len(pts):
+            mp = np.array([[m.pose.x, m.pose.y] for m in team])
+            ids = np.array([m.uav for m in team])
+            owner = ids[np.argmin(((pts[:, None, :] - mp[None, :, :]) ** 2).sum(axis=2), axis=1)]
+        else:
+            owner = np.zeros(0, dtype=int)
+        seq = {m.uav: m.seed for m in team}
+        rounds_done, best_cost = 0, math.nan
+        for _ in range(self.rounds):
+            rounds_done += 1
+            changed = False
+            for m in team:
+                path, cost = self._best_response(m, team, seq, trees, zbar, forecasts, len(targets), paper_term, pts, owner, mass, weight)
+                if path != seq[m.uav]:
+                    seq[m.uav] = path
+                    changed = True
+                if m.uav == self.uav:
+                    best_cost = cost
+            if not changed or len(team) == 1:
+                break
+        own = seq[self.uav]
+        plan = rollout(ctx.pose, tuple(self.options[i] for i in own), self.scenario)
+        self.last_plan, self.last_step = plan.positions, ctx.step
+        self.last = {"cost": best_cost, "team": [m.uav for m in team], "rounds": rounds_done,
+                     "joint": {u: tuple(self.options[i] for i in s) for u, s in seq.items()}}
+        return plan
+
+    def _best_response(self, m: Member, team: list[Member], seq: dict, trees: dict, zbar: np.ndarray,
+                       forecasts: list[TargetForecast], n_targets: int, paper_term: float, pts: np.ndarray,
+                       owner: np.ndarray, mass: np.ndarray, weight: np.ndarray | None):
+        others = [o for o in team if o.uav != m.uav]
+        zrem = zbar.copy()
+        other_fovs = [[trees[o.uav][seq[o.uav][:kappa]][1] for o in others] for kappa in range(1, self.h + 1)]
+        for ws in other_fovs:
+            for w in ws:
+                if not w.empty:
+                    sl = zrem[w.r0 : w.r1, w.c0 : w.c1]
+                    sl &= ~w.mask
+        base = float(np.count_nonzero(zrem)) if weight is None else float(np.sum(weight, where=zrem))
+        # Per target and step: the grown set minus what the others see then.
+        tracks = []
+        for fc in forecasts:
+            per = []
+            for kappa in range(self.h):
+                r = fc.grown[kappa]
+                rn = r.mask.copy()
+                for w in other_fovs[kappa]:
+                    ov = overlap(r, w)
+                    if ov is not None:
+                        rn[ov[0], ov[1]] &= ~w.mask[ov[2], ov[3]]
+                per.append((Window(r.r0, r.c0, rn), int(np.count_nonzero(rn)), fc.cells[kappa], fc.growth[kappa]))
+            tracks.append(per)
+        leaves: list[Leaf] = []
+        tree = trees[m.uav]
+        areas0 = [fc.area for fc in forecasts]
+
+        def walk(path: tuple[int, ...], seen: int, areas: list[float]) -> None:
+            kappa = len(path)
+            for i in range(len(self.options)):
+                child = path + (i,)
+                pose, w = tree[child]
+                newly = None
+                n_new = 0
+                if not w.empty:
+                    sl = zrem[w.r0 : w.r1, w.c0 : w.c1]
+                    newly = sl & w.mask
+                    if weight is None:
+                        n_new = int(np.count_nonzero(newly))
+                    else:
+                        n_new = float(np.sum(weight[w.r0 : w.r1, w.c0 : w.c1], where=newly))
+                nxt = areas
+                if tracks:
+                    nxt = []
+                    for a, per in zip(areas, tracks):
+                        rn, left, tot, growth = per[kappa]
+                        if tot == 0:
+                            nxt.append(a + growth)
+                            continue
+                        hit = 0
+                        if left and not w.empty:
+                            ov = overlap(rn, w)
+                            if ov is not None:
+                                hit = int(np.count_nonzero(rn.mask[ov[0], ov[1]] & w.mask[ov[2], ov[3]]))
+                        nxt.append(tracking_step(a, growth, 1.0 - (left - hit) / tot, self.box_area))
+                if kappa + 1 == self.h:
+                    det = sum(nxt) / max(1, n_targets) if tracks else paper_term
+                    leaves.append(Leaf(child, seen + n_new, det, pose))
+                else:
+                    if n_new:
+                        sl ^= newly
+                    walk(child, seen + n_new, nxt)
+                    if n_new:
+                        sl ^= newly
+
+        walk((), 0, areas0)
+        ends = np.array([[lf.end.x, lf.end.y] for lf in leaves])
+        if self.explore in ("voronoi", "vmass") and len(pts):
+            sel = owner == m.uav
+            if not sel.any():
+                sel = np.ones(len(pts), dtype=bool)
+        else:
+            sel = np.ones(len(pts), dtype=bool)
+        pts_m, mass_m = pts[sel], mass[sel]
+        if len(pts_m):
+            d = np.sqrt(((ends[:, None, :] - pts_m[None, :, :]) ** 2).sum(axis=2))
+            if self.explore == "dmax":
+                dist = d.max(axis=1)
+            elif self.explore in ("mass", "vmass"):
+                dist = -(np.exp(-d / MASS_LENGTH) * mass_m[None, :]).sum(axis=1) * self.grid.cell_area / MASS_LENGTH
+            else:
+                dist = d.min(axis=1)
+        else:
+            dist = np.zeros(len(leaves))
+        ca = self.alpha * self.grid.cell_area
+        seed = seq[m.uav]
+        best = None
+        for lf, dd in zip(leaves, dist):
+            cost = ca * (base - lf.seen) + lf.detected + self.w_add * float(dd)
+            key = (cost, lf.path != seed, sum(abs(self.options[i]) for i in lf.path), lf.path)
+            if best is None or key < best:
+                best = key
+        return best[3], best[0]

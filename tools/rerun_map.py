@@ -1,0 +1,608 @@
+"""The one mapping from a run's messages to a Rerun recording, live and offline.
+
+The recorder calls :meth:`RerunMapper.on_message` with every message it records, as it
+records it; ``setfleet replay`` calls the same method with every message read back
+from ``log.mcap`` (:func:`log_to_rrd`). Nothing but the scenario and the messages goes
+in, so a recording made live and one replayed from the log hold the same data. Domain
+code (``agents/``, ``world/``, ``protocol/``) makes no logging call: it all lives here.
+
+Timelines: ``step`` (sequence, the step k) and ``sim_time`` (duration, k x period_s).
+
+Entities (hierarchical, keyed by id)::
+
+    world/area                  the search area (outline)                       static
+    world/footprints/<n>        building n's footprint, filled, for the map     static
+    world/buildings/<n>         building n as a polytope mesh, for the 3D view  static
+    truth/targets               the true targets (hide this entity to play fair)
+    uav/<i>/marker              UAV i's ground position, labelled
+    uav/<i>/heading             its heading (arrow)
+    uav/<i>/trajectory          its ground track so far
+    uav/<i>/footprint           the camera footprint (outline)
+    uav/<i>/fov                 the visible FoV that UAV i published (outline)
+    uav/<i>/shadows             footprint within the area minus the visible FoV: what
+                                the buildings cut out of it (filled)
+    uav/<i>/plan                its planned positions k+1..k+h
+    uav/<i>/detections          the measurement boxes y - [w] (eq 8) it received
+    uav/<i>/links/<j>           what became of UAV j's estimate at UAV i this step, a
+                                segment j -> i coloured by status (delivered, dropped,
+                                delayed, partitioned, out_of_range, lost)
+    uav/<i>/zbar                UAV i's fused Zbar_i (filled triangle mesh + outline)
+    uav/<i>/targets/<j>         UAV i's fused Z_ij (outline, labelled j)
+    uav/<i>/air/...             the UAV at altitude: body, trajectory, FoV pyramid
+    fleet/zbar                  the fleet's Zbar: the intersection of the Zbar_i
+    fleet/targets/<j>           the fleet's Z_j: the intersection of the Z_ij held
+    metrics/phi/{fleet,uav/<i>}               Phi (fleet: the mean over UAVs, eq 5)
+    metrics/undetected_area/{fleet,fleet_joint,uav/<i>}
+    metrics/detected/{fleet,uav/<i>}          number of targets in D (fleet: union)
+
+The fleet map is the intersection of what the UAVs hold, not one UAV's view: each set
+is an outer bound of the truth, so their intersection is one too, and it is what the
+fleet knows jointly. The fleet series ``metrics/phi/fleet`` and
+``metrics/undetected_area/fleet`` are the means over UAVs, the same numbers as
+``summary.json``; ``metrics/undetected_area/fleet_joint`` is the area of ``fleet/zbar``.
+The fleet entities of step k are written when step k is over (the first message of a
+later step, or :meth:`RerunMapper.finish`), so live they trail by one step.
+
+Everything is drawn in 3D (z up, metres): Rerun draws filled meshes in 3D views only
+and its 2D views put y down, so the map is a 3D view looking straight down; the layers
+of the map are a few metres apart in z so that none hides another.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+import shapely
+from shapely.geometry import Polygon
+from shapely.geometry.base import BaseGeometry
+
+from protocol.messages import Detections, Estimate, Fused, Message, State, Truth
+from world.scenario import Obstacle, Scenario
+from world.sensor import SensorModel
+
+APPLICATION_ID = "setfleet"
+
+# --- colours (RGB) -------------------------------------------------------------------
+AREA = (60, 60, 60)
+BUILDING = (92, 96, 112)  # slate: footprints and solids
+ZBAR = (250, 190, 80)  # amber: where an undetected target may still be
+ZBAR_EDGE = (200, 130, 20)
+SHADOW = (190, 170, 225)  # lavender: the FoV the buildings hide
+TRUTH = (0, 0, 0)
+UAV_COLOURS = ((31, 119, 180), (44, 160, 44), (148, 103, 189), (23, 190, 207), (227, 119, 194),
+               (140, 86, 75), (188, 189, 34), (127, 127, 127))
+TARGET_COLOURS = ((214, 39, 40), (0, 128, 128), (200, 0, 160), (110, 80, 0), (0, 90, 200),
+                  (255, 110, 0), (90, 0, 160), (0, 150, 60))
+LINK_COLOURS = {
+    "delivered": (46, 160, 67),
+    "dropped": (220, 40, 40),
+    "delayed": (255, 150, 0),
+    "partitioned": (140, 60, 200),
+    "out_of_range": (150, 150, 150),
+    "lost": (0, 0, 0),
+}
+
+# --- layers of the map: z in metres ------------------------------------------------
+Z_ZBAR, Z_FOOTPRINT, Z_SHADOW, Z_SETS, Z_FOV, Z_TRACK, Z_PLAN, Z_LINK, Z_TRUTH, Z_MARKER = (
+    0.0, 0.5, 1.0, 2.0, 2.5, 3.0, 3.5, 4.0, 4.5, 5.0)
+
+THIN = rr.Radius.ui_points(1.0)
+LINE = rr.Radius.ui_points(1.5)
+BOLD = rr.Radius.ui_points(2.5)
+
+
+def uav_colour(i: int) -> tuple[int, int, int]:
+    return UAV_COLOURS[i % len(UAV_COLOURS)]
+
+
+def target_colour(j: int) -> tuple[int, int, int]:
+    return TARGET_COLOURS[j % len(TARGET_COLOURS)]
+
+
+# --- geometry to arrays --------------------------------------------------------------
+
+def polygons(g: BaseGeometry) -> list[Polygon]:
+    """The non-empty polygons of a polygonal geometry."""
+    return [p for p in shapely.get_parts(g) if isinstance(p, Polygon) and not p.is_empty]
+
+
+def rings(g: BaseGeometry) -> list[np.ndarray]:
+    """Every ring (exteriors and holes) of a polygonal geometry, each (n, 2)."""
+    out = []
+    for p in polygons(g):
+        out.append(np.asarray(p.exterior.coords)[:, :2])
+        out.extend(np.asarray(r.coords)[:, :2] for r in p.interiors)
+    return out
+
+
+def lift(xy: np.ndarray, z: float) -> np.ndarray:
+    return np.column_stack([xy, np.full(len(xy), z)])
+
+
+def triangulate(g: BaseGeometry) -> tuple[np.ndarray, np.ndarray]:
+    """Triangles covering a polygonal set, holes left out: (vertices (3m, 2), indices (m, 3)).
+
+    shapely's constrained Delaunay triangulation (GEOS): its triangles' edges include
+    every edge of the polygon and its holes, and their union is the polygon. Triangles
+    come out counter-clockwise (their normal points up).
+    """
+    if g.is_empty:
+        return np.zeros((0, 2)), np.zeros((0, 3), dtype=np.uint32)
+    tris = shapely.get_parts(shapely.constrained_delaunay_triangles(g))
+    tris = tris[shapely.get_num_coordinates(tris) == 4]
+    if len(tris) == 0:
+        return np.zeros((0, 2)), np.zeros((0, 3), dtype=np.uint32)
+    c = shapely.get_coordinates(tris).reshape(-1, 4, 2)[:, :3]
+    a, b, d = c[:, 0], c[:, 1], c[:, 2]
+    cw = (b[:, 0] - a[:, 0]) * (d[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (d[:, 0] - a[:, 0]) < 0
+    c[cw] = c[cw][:, ::-1]
+    verts = c.reshape(-1, 2)
+    return verts, np.arange(len(verts), dtype=np.uint32).reshape(-1, 3)
+
+
+def mesh_area(vertices: np.ndarray, indices: np.ndarray) -> float:
+    """Area of a flat triangle mesh, projected on the ground plane (for checks)."""
+    if len(indices) == 0:
+        return 0.0
+    t = np.asarray(vertices)[np.asarray(indices)][..., :2]
+    a, b, c = t[:, 0], t[:, 1], t[:, 2]
+    return float(np.sum(np.abs((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))) / 2)
+
+
+def flat_mesh(g: BaseGeometry, z: float, colour) -> rr.Mesh3D | None:
+    verts, idx = triangulate(g)
+    if len(idx) == 0:
+        return None
+    v = lift(verts, z)
+    return rr.Mesh3D(vertex_positions=v, triangle_indices=idx, vertex_normals=np.tile([0.0, 0.0, 1.0], (len(v), 1)),
+                     albedo_factor=colour)
+
+
+def hull_mesh(vertices: np.ndarray, colour) -> rr.Mesh3D:
+    """The convex hull of a few 3D points as a triangle mesh with outward normals.
+
+    Brute force over triples (a building has a handful of vertices): a triple is a face
+    when every point lies on one side of its plane. Coplanar faces come out as several
+    overlapping triangles, which draw the same.
+    """
+    v = np.asarray(vertices, dtype=float)
+    centre = v.mean(axis=0)
+    scale = max(1.0, float(np.ptp(v, axis=0).max()))
+    tris, normals = [], []
+    n = len(v)
+    for i in range(n):
+        for j in range(i + 1, n):
+            for k in range(j + 1, n):
+                nrm = np.cross(v[j] - v[i], v[k] - v[i])
+                ln = np.linalg.norm(nrm)
+                if ln < 1e-9 * scale * scale:
+                    continue
+                nrm /= ln
+                side = (v - v[i]) @ nrm
+                tol = 1e-7 * scale
+                if np.all(side <= tol) or np.all(side >= -tol):
+                    if (centre - v[i]) @ nrm > 0:
+                        nrm = -nrm
+                        tris.append((v[i], v[k], v[j]))
+                    else:
+                        tris.append((v[i], v[j], v[k]))
+                    normals.append(nrm)
+    pos = np.asarray(tris).reshape(-1, 3)
+    nor = np.repeat(np.asarray(normals), 3, axis=0)
+    return rr.Mesh3D(vertex_positions=pos, triangle_indices=np.arange(len(pos), dtype=np.uint32).reshape(-1, 3),
+                     vertex_normals=nor, albedo_factor=colour)
+
+
+def outline(g: BaseGeometry, z: float, colour, radius=LINE, label: str | None = None) -> rr.LineStrips3D | None:
+    rs = rings(g)
+    if not rs:
+        return None
+    labels = None
+    if label is not None:  # one label, on the first ring (the rest stay unlabelled)
+        labels = [label] + [""] * (len(rs) - 1)
+    return rr.LineStrips3D([lift(r, z) for r in rs], colors=colour, radii=radius, labels=labels,
+                           show_labels=label is not None)
+
+
+def box_ring(b: tuple[float, float, float, float]) -> np.ndarray:
+    x0, y0, x1, y1 = b
+    return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1], [x0, y0]], dtype=float)
+
+
+# --- the mapper ----------------------------------------------------------------------
+
+@dataclass
+class _StepFleet:
+    """What the fused messages of one step say, for the fleet entities."""
+
+    zbar: list[BaseGeometry] = field(default_factory=list)
+    targets: dict[int, list[BaseGeometry]] = field(default_factory=dict)
+    phi: list[float] = field(default_factory=list)
+    area: list[float] = field(default_factory=list)
+
+
+class RerunMapper:
+    """Turns the run's messages into Rerun entities on an explicit recording stream.
+
+    Call :meth:`static` once (before or after the first message), :meth:`on_message`
+    with every message in the order recorded, and :meth:`finish` once at the end (it
+    writes the last step's fleet entities). The stream's sinks are the caller's (see
+    :func:`open_recording`).
+    """
+
+    def __init__(self, scenario: Scenario, recording: rr.RecordingStream):
+        self.sc = scenario
+        self.rec = recording
+        self.sensor = SensorModel.from_scenario(scenario)
+        self.area = scenario.area
+        n = scenario.uavs.count
+        self.pose: dict[int, tuple[float, float, float, float]] = {}  # uav -> x, y, z, heading (latest)
+        self.track: dict[int, list[tuple[float, float, float]]] = {i: [] for i in range(n)}
+        self.links_shown: dict[int, set[int]] = {i: set() for i in range(n)}
+        self.had_detections: set[int] = set()
+        self.step = -1  # the step whose fleet entities are pending
+        self.fleet = _StepFleet()
+        self.steps_seen: set[int] = set()
+        self.messages = 0
+        self.fleet_targets_shown: set[int] = set()
+        self._static_done = False
+        self.viewer: subprocess.Popen | None = None  # a native viewer started by open_recording(spawn=True)
+
+    # -- time --
+    def _at(self, step: int) -> None:
+        self.rec.set_time("step", sequence=step)
+        self.rec.set_time("sim_time", duration=step * self.sc.period_s)
+
+    def _log(self, path: str, *items) -> None:
+        items = [x for x in items if x is not None]
+        if items:
+            self.rec.log(path, *items)
+        else:
+            self.rec.log(path, rr.Clear(recursive=False))
+
+    # -- static --
+    def static(self) -> None:
+        """The map and the series' styles, logged once as static data."""
+        if self._static_done:
+            return
+        self._static_done = True
+        rec = self.rec
+        rec.log("/", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        rec.log("world/area", outline(self.area, Z_ZBAR, AREA, BOLD), static=True)
+        for n, o in enumerate(self.sc.obstacles):
+            rec.log(f"world/footprints/{n}", flat_mesh(o.footprint, Z_FOOTPRINT, BUILDING),
+                    outline(o.footprint, Z_FOOTPRINT, BUILDING, THIN), static=True)
+            rec.log(f"world/buildings/{n}", hull_mesh(_solid_vertices(o), BUILDING), static=True)
+        n = self.sc.uavs.count
+        for kind in ("phi", "undetected_area", "detected"):
+            rec.log(f"metrics/{kind}/fleet", rr.SeriesLines(colors=(0, 0, 0), widths=2.5, names="fleet"), static=True)
+            for i in range(n):
+                rec.log(f"metrics/{kind}/uav/{i}", rr.SeriesLines(colors=uav_colour(i), widths=1.5, names=f"UAV {i}"),
+                        static=True)
+        rec.log("metrics/undetected_area/fleet_joint",
+                rr.SeriesLines(colors=ZBAR_EDGE, widths=2.5, names="fleet (intersection)"), static=True)
+
+    def blueprint(self) -> rrb.Blueprint:
+        """Map (the fleet, then one tab per UAV), a 3D view and the time series."""
+        n = self.sc.uavs.count
+        xmin, ymin, xmax, ymax = self.sc.bounds
+        cx, cy = (xmin + xmax) / 2, (ymin + ymax) / 2
+        span = max(xmax - xmin, ymax - ymin)
+        top = rrb.EyeControls3D(kind=rrb.Eye3DKind.Orbital, position=(cx, cy, 1.25 * span), look_target=(cx, cy, 0.0),
+                                eye_up=(0.0, 1.0, 0.0))
+        air = [f"- /uav/{i}/air/**" for i in range(n)]
+        own_sets = [f"- /uav/{i}/zbar" for i in range(n)] + [f"- /uav/{i}/targets/**" for i in range(n)]
+        fleet_map = rrb.Spatial3DView(
+            name="Map: fleet", origin="/", eye_controls=top, line_grid=rrb.LineGrid3D(visible=False),
+            contents=["+ /world/area", "+ /world/footprints/**", "+ /fleet/**", "+ /truth/**", "+ /uav/**", *air, *own_sets],
+        )
+        uav_maps = [
+            rrb.Spatial3DView(
+                name=f"Map: UAV {i}", origin="/", eye_controls=top, line_grid=rrb.LineGrid3D(visible=False),
+                contents=["+ /world/area", "+ /world/footprints/**", "+ /truth/**", f"+ /uav/{i}/**", f"- /uav/{i}/air/**",
+                          *[f"+ /uav/{j}/marker" for j in range(n) if j != i]],
+            )
+            for i in range(n)
+        ]
+        view3d = rrb.Spatial3DView(
+            name="3D", origin="/",
+            eye_controls=rrb.EyeControls3D(kind=rrb.Eye3DKind.Orbital, position=(cx - 0.6 * span, cy - 0.9 * span, 0.7 * span),
+                                           look_target=(cx, cy, 0.0), eye_up=(0.0, 0.0, 1.0)),
+            contents=["+ /world/area", "+ /world/buildings/**", "+ /fleet/**", "+ /truth/**", "+ /uav/**", *own_sets],
+        )
+        series = [
+            rrb.TimeSeriesView(name="Phi", origin="/metrics/phi"),
+            rrb.TimeSeriesView(name="Undetected area (m²)", origin="/metrics/undetected_area"),
+            rrb.TimeSeriesView(name="Targets detected", origin="/metrics/detected"),
+        ]
+        return rrb.Blueprint(
+            rrb.Horizontal(
+                rrb.Tabs(fleet_map, *uav_maps, active_tab=0),
+                rrb.Vertical(view3d, *series, row_shares=[3, 2, 2, 2]),
+                column_shares=[3, 2],
+            ),
+            rrb.BlueprintPanel(state="collapsed"),
+            rrb.SelectionPanel(state="collapsed"),
+            rrb.TimePanel(state="collapsed", timeline="step", play_state="following"),
+        )
+
+    # -- messages --
+    def on_message(self, rest: str, msg: Message) -> None:
+        """Map one decoded message (``rest`` is its key without ``setfleet/<run>/``)."""
+        self.static()
+        self.messages += 1
+        k = msg.step
+        if k > self.step:
+            self._close_step()
+            self.step = k
+        self.steps_seen.add(k)
+        self._at(k)
+        if isinstance(msg, Fused):
+            self._fused(msg)
+        elif isinstance(msg, Estimate):
+            pass  # the local sets before fusion: the fused ones are drawn
+        elif isinstance(msg, State):
+            self._state(msg)
+        elif isinstance(msg, Detections):
+            self._detections(msg)
+        elif isinstance(msg, Truth):
+            self._truth(msg)
+
+    def finish(self) -> None:
+        """Write the pending step's fleet entities; call once when no message will follow."""
+        self._close_step()
+
+    def close(self) -> None:
+        """:meth:`finish`, then flush and close the stream's sinks (the .rrd gets its footer)."""
+        self.finish()
+        self.rec.flush()
+        self.rec.disconnect()
+
+    def _state(self, m: State) -> None:
+        i = m.uav
+        self.pose[i] = (m.x, m.y, m.z, m.heading)
+        tr = self.track.setdefault(i, [])
+        if not tr or tr[-1] != (m.x, m.y, m.z):
+            tr.append((m.x, m.y, m.z))
+        col = uav_colour(i)
+        p = f"uav/{i}"
+        self.rec.log(f"{p}/marker", rr.Points3D([[m.x, m.y, Z_MARKER]], colors=col, radii=rr.Radius.ui_points(6.0),
+                                                labels=f"UAV {i}", show_labels=True))
+        self.rec.log(f"{p}/heading", rr.Arrows3D(origins=[[m.x, m.y, Z_MARKER]],
+                                                 vectors=[[25 * math.cos(m.heading), 25 * math.sin(m.heading), 0.0]],
+                                                 colors=col, radii=LINE))
+        t = np.asarray(tr)
+        self._log(f"{p}/trajectory", rr.LineStrips3D([lift(t[:, :2], Z_TRACK)], colors=col, radii=LINE) if len(t) > 1 else None)
+        fp = self.sensor.footprint(m.x, m.y, m.z, m.heading)
+        self._log(f"{p}/footprint", outline(fp, Z_FOOTPRINT, col, THIN))
+        self.rec.log(f"{p}/air/body", rr.Points3D([[m.x, m.y, m.z]], colors=col, radii=rr.Radius.ui_points(6.0),
+                                                  labels=f"UAV {i}", show_labels=True))
+        self._log(f"{p}/air/trajectory", rr.LineStrips3D([t], colors=col, radii=LINE) if len(t) > 1 else None)
+        if not fp.is_empty:
+            corners = np.asarray(fp.exterior.coords)[:4]
+            self.rec.log(f"{p}/air/pyramid", rr.LineStrips3D([[[m.x, m.y, m.z], [cx, cy, 0.0]] for cx, cy in corners],
+                                                             colors=col, radii=THIN))
+
+    def _detections(self, m: Detections) -> None:
+        p = f"uav/{m.uav}/detections"
+        if not m.detections:
+            if m.uav in self.had_detections:
+                self.rec.log(p, rr.Clear(recursive=False))
+                self.had_detections.discard(m.uav)
+            return
+        self.had_detections.add(m.uav)
+        self.rec.log(p, rr.LineStrips3D([lift(box_ring(d.box), Z_SETS) for d in m.detections],
+                                        colors=[target_colour(d.target) for d in m.detections], radii=THIN,
+                                        labels=[f"y{d.target}" for d in m.detections], show_labels=False))
+
+    def _truth(self, m: Truth) -> None:
+        if not m.targets:
+            return
+        pts = [[x, y, Z_TRUTH] for _, x, y in m.targets]
+        self.rec.log("truth/targets", rr.Points3D(pts, colors=TRUTH, radii=rr.Radius.ui_points(4.0),
+                                                  labels=[f"t{j}" for j, _, _ in m.targets], show_labels=True))
+
+    def _fused(self, m: Fused) -> None:
+        i = m.uav
+        p = f"uav/{i}"
+        col = uav_colour(i)
+        self._log(f"{p}/zbar", flat_mesh(m.undetected, Z_ZBAR, ZBAR), outline(m.undetected, Z_ZBAR + 0.2, ZBAR_EDGE, THIN))
+        for j, z in sorted(m.targets.items()):
+            self._log(f"{p}/targets/{j}", outline(z, Z_SETS, target_colour(j), LINE, label=f"Z{j}"))
+        self._log(f"{p}/fov", outline(m.fov, Z_FOV, col, LINE))
+        pose = self.pose.get(i)
+        if pose is not None:
+            fp = self.sensor.footprint(*pose).intersection(self.area)
+            cut = fp.difference(m.fov)
+            self._log(f"{p}/shadows", flat_mesh(cut, Z_SHADOW, SHADOW) if cut.area > 1e-6 else None)
+        if m.plan:
+            pts = np.asarray([(m.x, m.y), *m.plan])
+            self.rec.log(f"{p}/plan", rr.LineStrips3D([lift(pts, Z_PLAN)], colors=col, radii=THIN),
+                         rr.Points3D(lift(pts[1:], Z_PLAN), colors=col, radii=rr.Radius.ui_points(2.5)))
+        else:
+            self._log(f"{p}/plan")
+        shown = set()
+        for link in m.links:
+            j = link.sender
+            src = self.pose.get(j)
+            if src is None or j == i:
+                continue
+            label = link.status + (f" {link.age}" if link.age else "")
+            self.rec.log(f"{p}/links/{j}", rr.LineStrips3D([[[src[0], src[1], Z_LINK], [m.x, m.y, Z_LINK]]],
+                                                           colors=LINK_COLOURS.get(link.status, (0, 0, 0)), radii=LINE,
+                                                           labels=label, show_labels=False))
+            shown.add(j)
+        for j in self.links_shown.get(i, set()) - shown:
+            self.rec.log(f"{p}/links/{j}", rr.Clear(recursive=False))
+        self.links_shown[i] = shown
+        self.rec.log(f"metrics/phi/uav/{i}", rr.Scalars(m.phi))
+        self.rec.log(f"metrics/undetected_area/uav/{i}", rr.Scalars(m.undetected.area))
+        self.rec.log(f"metrics/detected/uav/{i}", rr.Scalars(len(m.targets)))
+        if m.step == self.step:
+            f = self.fleet
+            f.zbar.append(m.undetected)
+            for j, z in m.targets.items():
+                f.targets.setdefault(j, []).append(z)
+            f.phi.append(m.phi)
+            f.area.append(m.undetected.area)
+
+    def _close_step(self) -> None:
+        f, k = self.fleet, self.step
+        self.fleet = _StepFleet()
+        if k < 0 or not f.phi:
+            return
+        self._at(k)
+        zbar = shapely.intersection_all(f.zbar) if len(f.zbar) > 1 else f.zbar[0]
+        self._log("fleet/zbar", flat_mesh(zbar, Z_ZBAR, ZBAR), outline(zbar, Z_ZBAR + 0.2, ZBAR_EDGE, THIN))
+        for j, zs in sorted(f.targets.items()):
+            z = shapely.intersection_all(zs) if len(zs) > 1 else zs[0]
+            self._log(f"fleet/targets/{j}", outline(z, Z_SETS, target_colour(j), BOLD, label=f"Z{j}"))
+            self.fleet_targets_shown.add(j)
+        for j in self.fleet_targets_shown - set(f.targets):
+            self.rec.log(f"fleet/targets/{j}", rr.Clear(recursive=False))
+        self.fleet_targets_shown &= set(f.targets)
+        self.rec.log("metrics/phi/fleet", rr.Scalars(sum(f.phi) / len(f.phi)))
+        self.rec.log("metrics/undetected_area/fleet", rr.Scalars(sum(f.area) / len(f.area)))
+        self.rec.log("metrics/undetected_area/fleet_joint", rr.Scalars(zbar.area))
+        self.rec.log("metrics/detected/fleet", rr.Scalars(len(f.targets)))
+
+
+def _solid_vertices(o: Obstacle) -> np.ndarray:
+    """The polytope's vertices, with its footprint on the ground if it was given as a prism."""
+    v = o.vertex_array
+    if len(v) and np.all(v[:, 2] > 0):  # a roof only: stand it on the ground
+        v = np.vstack([v, np.column_stack([v[:, :2], np.zeros(len(v))])])
+    return v
+
+
+# --- streams and sinks ---------------------------------------------------------------
+
+def rerun_binary() -> str:
+    """The viewer binary shipped by the rerun-sdk wheel (what ``.venv/bin/rerun`` runs)."""
+    env = os.environ.get("RERUN_CLI_PATH")
+    if env:
+        return env
+    import rerun_cli  # installed with rerun-sdk
+
+    p = Path(rerun_cli.__file__).parent / ("rerun.exe" if sys.platform.startswith("win") else "rerun")
+    if not p.exists():
+        raise FileNotFoundError(f"no rerun binary at {p}")
+    return str(p)
+
+
+def quiet_env() -> dict[str, str]:
+    """The environment for a Rerun viewer or server process: no analytics.
+
+    rerun 0.41's analytics pipeline turns itself off when ``CI`` is set (or when
+    ``rerun analytics disable`` wrote ``analytics_enabled: false`` to its config file);
+    ``FORCE_RERUN_ANALYTICS`` would turn it back on, so it is removed.
+    """
+    env = dict(os.environ)
+    env.setdefault("CI", "1")
+    env.pop("FORCE_RERUN_ANALYTICS", None)
+    return env
+
+
+def free_port() -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def spawn_viewer(port: int | None = None, rrd: str | Path | None = None) -> tuple[subprocess.Popen, str]:
+    """Start the native viewer listening on 127.0.0.1 only; return it and its gRPC URL.
+
+    ``rr.spawn`` of rerun-sdk 0.41 starts a viewer whose server binds 0.0.0.0, so the
+    binary is started here with ``--bind 127.0.0.1``.
+    """
+    port = port or free_port()
+    cmd = [rerun_binary(), "--bind", "127.0.0.1", "--port", str(port)]
+    cmd += [str(rrd)] if rrd is not None else ["--expect-data-soon"]
+    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, env=quiet_env(), start_new_session=True)
+    return proc, f"rerun+http://127.0.0.1:{port}/proxy"
+
+
+def open_recording(scenario: Scenario, *, rrd: str | Path | None = None, connect: str | None = None,
+                   recording_id: str | None = None, spawn: bool = False) -> RerunMapper:
+    """A recording stream for ``scenario`` with its sinks, and the mapper on it.
+
+    ``rrd``: write the recording to this file; ``connect``: also stream to the viewer
+    at this gRPC URL (``rerun+http://127.0.0.1:9876/proxy``); ``spawn``: start a native
+    viewer on 127.0.0.1 and stream to it. The blueprint goes along as the default
+    one. Call the mapper's ``close()`` at the end.
+    """
+    rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
+    mapper = RerunMapper(scenario, rec)
+    sinks: list = []
+    if rrd is not None:
+        Path(rrd).parent.mkdir(parents=True, exist_ok=True)
+        sinks.append(rr.FileSink(str(rrd)))
+    if spawn:
+        mapper.viewer, url = spawn_viewer()
+        sinks.append(rr.GrpcSink(url))
+    if connect:
+        sinks.append(rr.GrpcSink(connect))
+    if sinks:
+        rec.set_sinks(*sinks, default_blueprint=mapper.blueprint())
+    mapper.static()
+    return mapper
+
+
+# --- offline -------------------------------------------------------------------------
+
+@dataclass
+class ReplayResult:
+    rrd: Path | None
+    messages: int
+    steps: int  # distinct steps mapped
+    last_step: int | None
+    damaged: str | None  # why reading stopped early, None if the log was read to its end
+    skipped: int  # messages that did not decode
+
+
+def log_to_rrd(mcap_path: str | Path, rrd_path: str | Path | None, *, max_step: int | None = None,
+               connect: str | None = None, spawn: bool = False) -> ReplayResult:
+    """Replay ``log.mcap`` through :class:`RerunMapper` into ``rrd_path``.
+
+    The log is read as a stream, so a log cut short (a crash, a copy stopped half-way)
+    replays up to its last complete chunk. ``max_step``: leave out the steps after it.
+    """
+    from tools.replay import read_log  # the tolerant reader; it imports this module lazily
+
+    log = read_log(mcap_path)
+    mapper = open_recording(log.scenario, rrd=rrd_path, connect=connect, spawn=spawn, recording_id=log.run_id)
+    last = None
+    try:
+        for rest, msg in log.messages():
+            if max_step is not None and msg.step > max_step:
+                continue
+            mapper.on_message(rest, msg)
+            last = msg.step if last is None else max(last, msg.step)
+    finally:
+        mapper.close()
+    return ReplayResult(Path(rrd_path) if rrd_path is not None else None, mapper.messages, len(mapper.steps_seen), last,
+                        log.damaged, log.skipped)
+
+
+def entity_paths(scenario: Scenario) -> Iterable[str]:
+    """The entities the mapper writes for a scenario, static first (for tests and docs)."""
+    yield "world/area"
+    for n in range(len(scenario.obstacles)):
+        yield f"world/footprints/{n}"
+        yield f"world/buildings/{n}"
+    for i in range(scenario.uavs.count):
+        for leaf in ("marker", "heading", "trajectory", "footprint", "fov", "zbar", "air/body"):
+            yield f"uav/{i}/{leaf}"
+    yield "fleet/zbar"
+    yield "truth/targets"
