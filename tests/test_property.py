@@ -3,7 +3,7 @@
 Hypothesis draws small worlds: an area of random size and place, 1-3 convex buildings
 (prisms or tapered polytopes, some taller than the UAVs), 1-3 UAVs, 1-4 targets static
 or moving, a disk or box perturbation, a noise box whose draws land on its corners a
-third of the time, a random graph, drops and delays. Each one runs in the in-process
+third of the time, a random graph and range, drops, delays, partitions and kills. Each one runs in the in-process
 executor and its log must audit clean: every true target in every set of every UAV at
 every step, Phi as published.
 """
@@ -83,13 +83,22 @@ def scenarios(draw):
             "noise_box_m": [draw(st.floats(0.0, 15.0)), draw(st.floats(0.0, 15.0))],
         },
         "targets": targets,
-        "comms": {"graph": draw(st.sampled_from(["complete", "ring", "line", "star", "none"]))},
+        "comms": {
+            "graph": draw(st.sampled_from(["complete", "ring", "line", "star", "none"])),
+            "range_m": draw(st.sampled_from([0.0, 0.0, 150.0])),
+        },
         "planner": {"kind": draw(st.sampled_from(["straight", "lawnmower"]))},
         "faults": {
             "drop_probability": draw(st.sampled_from([0.0, 0.0, 0.3])),
             "delay_steps": draw(st.sampled_from([0, 0, 1, 2])),
         },
     }
+    if n_uavs > 1 and draw(st.booleans()):
+        steps = doc["steps"]
+        a = draw(st.integers(0, steps - 1))
+        doc["faults"]["partitions"] = [{"from_step": a, "to_step": draw(st.integers(a, steps)), "edges": [[0, 1]]}]
+        if draw(st.booleans()):
+            doc["faults"]["kills"] = [{"uav": draw(st.integers(0, n_uavs - 1)), "at_step": draw(st.integers(1, steps - 1))}]
     try:
         sc = from_dict(doc)
     except ScenarioError as exc:  # a UAV started inside a tall building, say
