@@ -270,3 +270,26 @@ def test_sensor_model_from_scenario():
     assert sm.camera == Camera(*sc.sensor.fov_full_angle_rad)
     assert sm.reach >= math.hypot(500, 500)
     assert sm.visible(250.0, 250.0, 100.0, 0.0).area == pytest.approx((2 * H8) ** 2)
+
+
+def test_visible_is_polygonal_when_the_footprint_only_touches_the_area():
+    """A UAV outside the area whose footprint touches its edge: the overlay gives a line,
+    which a Fused message cannot carry as its FoV; the visible FoV is empty instead."""
+    from protocol.messages import Fused
+
+    sm = model([prism(10, 10, 20, 20, 30.0)], bounds=(0.0, 0.0, 500.0, 500.0))
+    for x, y in ((-H8, 250.0), (500 + H8, 250.0), (-H8, -H8)):
+        v = sm.visible(x, y, 100.0, 0.0)
+        assert v.is_empty and v.geom_type in ("Polygon", "MultiPolygon")
+        Fused(0, 0, x, y, 0.0, {}, sm.area, phi=0.0, fov=v).encode()
+
+
+def test_tall_shadow_reaches_across_the_area_from_outside():
+    ob = prism(0, -5, 10, 5, 150.0)
+    sm = model([ob], bounds=(0.0, -100.0, 100.0, 100.0), angles=(3.1, 3.1))
+    # From 1 km west of the area, with a very wide camera, the building hides the
+    # strip behind it to the far edge of the area.
+    assert sm.footprint(-1000.0, 0.0, 100.0, 0.0).covers(sm.area)
+    vis = sm.visible(-1000.0, 0.0, 100.0, 0.0)
+    assert not vis.covers(Point(99.0, 0.0)) and not vis.covers(Point(50.0, 0.0))
+    assert vis.covers(Point(50.0, 50.0))

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import shapely
-from shapely.geometry import MultiPoint, Polygon
+from shapely.geometry import MultiPoint, MultiPolygon, Polygon
 from shapely.geometry.base import BaseGeometry
 
 from world.scenario import Obstacle, Scenario
@@ -114,17 +114,29 @@ class SensorModel:
         fp = self.footprint(x, y, z, heading)
         out = []
         for o in self.obstacles:
-            # A shadow starts at the footprint of its obstacle and goes away from the
-            # UAV; a cheap bounding test first.
+            # A tall building's shadow reaches reach + (distance from the UAV to the
+            # building) >= every point of the area, wherever the UAV is.
             s = shadow(o, x, y, z, self.reach)
             if s.intersects(fp):
                 out.append(s)
         return out
 
     def visible(self, x: float, y: float, z: float, heading: float) -> BaseGeometry:
-        """The visible FoV: footprint within the area minus every shadow."""
-        fp = self.footprint(x, y, z, heading).intersection(self.area)
+        """The visible FoV: footprint within the area minus every shadow.
+
+        Always polygonal (a Polygon, a MultiPolygon or empty): a footprint that only
+        touches the area, along an edge or at a corner, sees nothing.
+        """
+        fp = _polygonal(self.footprint(x, y, z, heading).intersection(self.area))
         shadows = self.shadows(x, y, z, heading)
-        if not shadows:
+        if not shadows or fp.is_empty:
             return fp
-        return fp.difference(shapely.union_all(shadows))
+        return _polygonal(fp.difference(shapely.union_all(shadows)))
+
+
+def _polygonal(g: BaseGeometry) -> BaseGeometry:
+    """The areal part of an overlay result (lines and points have no area)."""
+    if isinstance(g, (Polygon, MultiPolygon)) or g.is_empty:
+        return g if not g.is_empty else MultiPolygon()
+    parts = [p for p in shapely.get_parts(g) if isinstance(p, (Polygon, MultiPolygon)) and not p.is_empty]
+    return shapely.union_all(parts) if parts else MultiPolygon()
