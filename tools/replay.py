@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -146,10 +147,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     )
     p.add_argument("log", help="a log.mcap (one cut short replays up to the damage)")
     p.add_argument("--save", metavar="OUT.rrd", help="where to write the recording (default: recording.rrd next to the log)")
-    p.add_argument("--step", type=int, metavar="K", help="replay steps 0..K only (the picture of step K)")
+    p.add_argument("--step", type=int, metavar="K", help="with --screenshot: the picture of step K (default: the last)")
     p.add_argument("--spawn", action="store_true", help="open the recording in the native Rerun viewer")
     p.add_argument("--web", action="store_true", help="serve the Rerun web viewer and the recording on 127.0.0.1")
-    p.add_argument("--web-port", type=int, default=9090, help="port of the web viewer (--web; gRPC on the next one)")
+    p.add_argument("--web-port", type=int, default=9090, help="port of the web viewer (--web)")
     p.add_argument("--screenshot", metavar="OUT.png",
                    help="render the recording in headless Chromium (Rerun web viewer) and save a PNG")
     p.add_argument("--size", default="1600x1000", metavar="WxH", help="screenshot size in pixels")
@@ -165,7 +166,7 @@ def cmd_replay(args) -> int:
     rrd = Path(args.save) if args.save else log.parent / "recording.rrd"
     t0 = time.perf_counter()
     try:
-        res = rerun_map.log_to_rrd(log, rrd, max_step=args.step)
+        res = rerun_map.log_to_rrd(log, rrd)
     except ReplayError as exc:
         print(f"setfleet replay: {exc}", file=sys.stderr)
         return 1
@@ -184,7 +185,13 @@ def cmd_replay(args) -> int:
             return 1
         try:
             w, h = (int(v) for v in args.size.lower().split("x"))
-            screenshot(rrd, args.screenshot, width=w, height=h, timeout=args.timeout)
+            if args.step is None:
+                screenshot(rrd, args.screenshot, width=w, height=h, timeout=args.timeout)
+            else:  # the viewer shows the last step it has: give it steps 0..K only
+                with tempfile.TemporaryDirectory(prefix="setfleet-replay-") as d:
+                    part = Path(d) / f"step{args.step}.rrd"
+                    rerun_map.log_to_rrd(log, part, max_step=args.step)
+                    screenshot(part, args.screenshot, width=w, height=h, timeout=args.timeout)
         except (ScreenshotError, ValueError) as exc:
             print(f"setfleet replay: screenshot: {exc}", file=sys.stderr)
             return 1
@@ -198,11 +205,16 @@ def cmd_replay(args) -> int:
 
 
 def map_ready(img) -> bool:
-    """The viewer has drawn the map: Zbar's amber and the buildings' slate are on screen."""
+    """The viewer has drawn the map: the buildings' slate covers a part of the page.
+
+    (Zbar's amber may be all but gone late in a run, so it is not waited for; that the
+    viewer has taken in every step is the job of :func:`tools.screenshot.capture`,
+    which waits for the picture to stand still.)
+    """
     from tools import rerun_map as M
     from tools.screenshot import colour_fraction
 
-    return colour_fraction(img, M.ZBAR, 30) > 0.02 and colour_fraction(img, M.BUILDING, 30) > 0.001
+    return colour_fraction(img, M.BUILDING, 12) > 0.005
 
 
 def screenshot(rrd: str | Path, out: str | Path, *, width: int = 1600, height: int = 1000, timeout: float = 120.0) -> bytes:
@@ -216,7 +228,7 @@ def screenshot(rrd: str | Path, out: str | Path, *, width: int = 1600, height: i
 def _serve_web(rrd: Path, port: int) -> int:
     from tools.screenshot import serve_rrd
 
-    with serve_rrd(rrd, web_port=port, grpc_port=port + 1) as served:
+    with serve_rrd(rrd, web_port=port) as served:
         print(f"Rerun web viewer on {served.viewer_url()} (127.0.0.1 only); Ctrl-C to stop")
         try:
             served.process.wait()

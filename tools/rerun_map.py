@@ -297,7 +297,7 @@ class RerunMapper:
         xmin, ymin, xmax, ymax = self.sc.bounds
         cx, cy = (xmin + xmax) / 2, (ymin + ymax) / 2
         span = max(xmax - xmin, ymax - ymin)
-        top = rrb.EyeControls3D(kind=rrb.Eye3DKind.Orbital, position=(cx, cy, 1.25 * span), look_target=(cx, cy, 0.0),
+        top = rrb.EyeControls3D(kind=rrb.Eye3DKind.Orbital, position=(cx, cy, 1.1 * span), look_target=(cx, cy, 0.0),
                                 eye_up=(0.0, 1.0, 0.0))
         air = [f"- /uav/{i}/air/**" for i in range(n)]
         own_sets = [f"- /uav/{i}/zbar" for i in range(n)] + [f"- /uav/{i}/targets/**" for i in range(n)]
@@ -533,16 +533,25 @@ def spawn_viewer(port: int | None = None, rrd: str | Path | None = None) -> tupl
     return proc, f"rerun+http://127.0.0.1:{port}/proxy"
 
 
+# Offline, nothing waits for the data: batch it all, so that the file has a few large
+# chunks (one or two per entity) rather than a small one per entity and step, which
+# the viewer loads many times faster.
+OFFLINE_BATCHING = dict(flush_tick=3600.0, flush_num_bytes=1 << 30, flush_num_rows=1 << 24)
+
+
 def open_recording(scenario: Scenario, *, rrd: str | Path | None = None, connect: str | None = None,
-                   recording_id: str | None = None, spawn: bool = False) -> RerunMapper:
+                   recording_id: str | None = None, spawn: bool = False, offline: bool = False) -> RerunMapper:
     """A recording stream for ``scenario`` with its sinks, and the mapper on it.
 
     ``rrd``: write the recording to this file; ``connect``: also stream to the viewer
     at this gRPC URL (``rerun+http://127.0.0.1:9876/proxy``); ``spawn``: start a native
     viewer on 127.0.0.1 and stream to it. The blueprint goes along as the default
-    one. Call the mapper's ``close()`` at the end.
+    one. ``offline``: the messages come from a file as fast as it reads, so batch them
+    into large chunks (live, the SDK's default batching keeps the latency low). Call the
+    mapper's ``close()`` at the end.
     """
-    rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
+    batcher = rr.ChunkBatcherConfig(**OFFLINE_BATCHING) if offline else None
+    rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id, batcher_config=batcher)
     mapper = RerunMapper(scenario, rec)
     sinks: list = []
     if rrd is not None:
@@ -581,7 +590,8 @@ def log_to_rrd(mcap_path: str | Path, rrd_path: str | Path | None, *, max_step: 
     from tools.replay import read_log  # the tolerant reader; it imports this module lazily
 
     log = read_log(mcap_path)
-    mapper = open_recording(log.scenario, rrd=rrd_path, connect=connect, spawn=spawn, recording_id=log.run_id)
+    mapper = open_recording(log.scenario, rrd=rrd_path, connect=connect, spawn=spawn, recording_id=log.run_id,
+                            offline=connect is None and not spawn)
     last = None
     try:
         for rest, msg in log.messages():

@@ -19,6 +19,7 @@ decoded RGB image, polled on successive screenshots) and returns the PNG bytes.
 from __future__ import annotations
 
 import base64
+import http.server
 import io
 import json
 import os
@@ -26,6 +27,7 @@ import select
 import shutil
 import subprocess
 import tempfile
+import threading
 import time
 import urllib.parse
 import urllib.request
@@ -61,12 +63,13 @@ def find_chromium() -> str | None:
 
 @dataclass
 class Served:
-    web_url: str  # the page to open
-    grpc_url: str  # rerun+http://127.0.0.1:<port>/proxy
-    process: subprocess.Popen
+    web_url: str  # the web viewer, http://127.0.0.1:<port>
+    rrd_url: str  # the recording, http://127.0.0.1:<port>/<name>.rrd
+    process: subprocess.Popen  # the rerun binary serving the web viewer
 
     def viewer_url(self, renderer: str = "webgl") -> str:
-        q = urllib.parse.urlencode({"url": self.grpc_url, "renderer": renderer})
+        """The page that opens the recording (WebGL: what software rendering offers)."""
+        q = urllib.parse.urlencode({"url": self.rrd_url, "renderer": renderer})
         return f"{self.web_url}/?{q}"
 
 
@@ -86,22 +89,56 @@ def _wait_http(url: str, proc: subprocess.Popen, timeout: float) -> None:
         time.sleep(0.1)
 
 
+class _OneFile(http.server.BaseHTTPRequestHandler):
+    """Serves one file at /<its name>, to any origin on the loopback (the viewer's page)."""
+
+    path_on_disk: Path
+
+    def do_GET(self) -> None:  # noqa: N802 - the http.server API
+        name = "/" + self.path_on_disk.name
+        if self.path.split("?", 1)[0] != name:
+            self.send_error(404)
+            return
+        data = self.path_on_disk.read_bytes()
+        self.send_response(200)
+        self.send_header("Content-Type", "application/octet-stream")
+        self.send_header("Content-Length", str(len(data)))
+        self.send_header("Access-Control-Allow-Origin", "*")
+        self.send_header("Cache-Control", "no-store")
+        self.end_headers()
+        self.wfile.write(data)
+
+    def log_message(self, *args) -> None:
+        pass
+
+
 @contextmanager
-def serve_rrd(rrd: str | Path, web_port: int = 0, grpc_port: int = 0, timeout: float = 30.0,
-              log: IO | None = None) -> Iterator[Served]:
-    """Serve ``rrd`` to the Rerun web viewer on 127.0.0.1; stop the server on exit."""
+def serve_rrd(rrd: str | Path, web_port: int = 0, timeout: float = 30.0, log: IO | None = None) -> Iterator[Served]:
+    """Serve ``rrd`` and the Rerun web viewer on 127.0.0.1; stop both on exit.
+
+    The file goes over plain HTTP (a thread here), the viewer's page from the rerun
+    binary, which opens the file itself: a recording loads much faster that way than
+    streamed over the binary's gRPC proxy.
+    """
+    rrd = Path(rrd).resolve()
+    handler = type("Handler", (_OneFile,), {"path_on_disk": rrd})
+    files = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    thread = threading.Thread(target=files.serve_forever, name="rrd-http", daemon=True)
+    thread.start()
+    rrd_url = f"http://127.0.0.1:{files.server_address[1]}/{urllib.parse.quote(rrd.name)}"
     web_port = web_port or free_port()
-    grpc_port = grpc_port or free_port()
-    cmd = [rerun_binary(), "--bind", "127.0.0.1", "--serve-web", "--web-viewer-port", str(web_port),
-           "--port", str(grpc_port), str(rrd)]
+    # Given a URL the web viewer can open itself, the binary serves the page only (no gRPC).
+    cmd = [rerun_binary(), "--bind", "127.0.0.1", "--serve-web", "--web-viewer-port", str(web_port), rrd_url]
     proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log or subprocess.DEVNULL,
                             stderr=log or subprocess.DEVNULL, env=quiet_env())
     try:
         web = f"http://127.0.0.1:{web_port}"
         _wait_http(web + "/", proc, timeout)
-        yield Served(web, f"rerun+http://127.0.0.1:{grpc_port}/proxy", proc)
+        yield Served(web, rrd_url, proc)
     finally:
         _stop(proc)
+        files.shutdown()
+        files.server_close()
 
 
 def _stop(proc: subprocess.Popen) -> None:
@@ -320,13 +357,22 @@ _CANVAS_SHOWN = "(() => { const c = document.getElementById('the_canvas_id'); " 
                 "return !!c && !c.classList.contains('hidden'); })()"
 
 
-def capture(url: str, out: str | Path | None = None, *, ready: Callable[[np.ndarray], bool] | None = None,
-            timeout: float = 90.0, settle: float = 1.0, width: int = 1600, height: int = 1000,
-            executable: str | None = None) -> bytes:
-    """Open ``url`` in headless Chromium, wait until ``ready(image)`` holds, return the PNG.
+def changed_fraction(a: np.ndarray, b: np.ndarray) -> float:
+    """Share of the pixels that differ between two images of one size."""
+    if a.shape != b.shape:
+        return 1.0
+    return float(np.mean(np.any(a != b, axis=-1)))
 
-    ``ready`` defaults to "not blank". It must hold on two screenshots ``settle``
-    seconds apart, and the later one is kept, so that a frame caught mid-load is not.
+
+def capture(url: str, out: str | Path | None = None, *, ready: Callable[[np.ndarray], bool] | None = None,
+            timeout: float = 120.0, settle: float = 1.0, width: int = 1600, height: int = 1000,
+            executable: str | None = None) -> bytes:
+    """Open ``url`` in headless Chromium, wait until it is drawn and still, return the PNG.
+
+    Drawn: ``ready(image)`` holds (default: the page is not blank). Still: two
+    screenshots ``settle`` seconds apart are the same, pixel for pixel (to 0.1 %), so
+    that a viewer still taking in data (its time cursor and the map move) is not caught
+    half-way. The later screenshot is kept.
     """
     ready = ready or (lambda img: not is_blank(img))
     with Browser(executable, width, height) as b:
@@ -336,19 +382,20 @@ def capture(url: str, out: str | Path | None = None, *, ready: Callable[[np.ndar
         # to be shown (a cheap question) before the first one.
         while time.monotonic() < t_end and not b.evaluate(_CANVAS_SHOWN):
             time.sleep(0.5)
-        seen = 0
+        before = None
         while True:
             png = b.screenshot()
-            if ready(decode_png(png)):
-                seen += 1
-                if seen >= 2:
+            img = decode_png(png)
+            if ready(img):
+                if before is not None and changed_fraction(before, img) < 1e-3:
                     break
+                before = img
             else:
-                seen = 0
+                before = None
             if time.monotonic() > t_end:
                 if out is not None:  # what it looked like, to see why
                     Path(out).write_bytes(png)
-                raise ScreenshotError(f"the page was not drawn in {timeout:.0f} s")
+                raise ScreenshotError(f"the page was not drawn, or did not settle, in {timeout:.0f} s")
             time.sleep(settle)
     if out is not None:
         Path(out).write_bytes(png)
