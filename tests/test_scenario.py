@@ -322,6 +322,15 @@ def test_nan_refused():
     assert refused(d).key == "targets.positions[0]"
 
 
+@pytest.mark.parametrize("name", ["my town", "../up", "", "a/b", "x" * 49, ".hidden"])
+def test_name_that_cannot_make_a_run_id(name):
+    """The name makes the default run id and output folder: refused before the run, not
+    a traceback half-way through it."""
+    d = base()
+    d["name"] = name
+    assert refused(d).key == "name"
+
+
 def test_not_toml():
     assert refused("steps = = 3").key == "<toml>"
 
@@ -354,6 +363,7 @@ def test_free_space_too_small_to_draw():
     [
         (("steps = 5", 'steps = "five"'), "steps"),
         (("altitude_m = 100.0", "altitude_m = 100.0\nspeed_mps = -3.0"), "uavs.speed_mps"),
+        (('name = "t"', 'name = "my town"'), "name"),
     ],
 )
 def test_cli_refuses_with_status_2(tmp_path, change, key):

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -360,8 +361,15 @@ def _neighbour_pairs(graph: str, n: int, edges: list[list[int]], key: str = "com
             raise ScenarioError(f"{key}[{e_n}]", "an edge joins two different UAVs")
 
 
+# The name starts the default run id (``<name>-<8 hex>``, at most 64 characters of the
+# key space's alphabet) and the default output folder (``runs/<name>``).
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,47}$")
+
+
 def from_dict(doc: dict) -> Scenario:
     d = _resolve(doc)
+    if not _NAME.match(d["name"]):
+        raise ScenarioError("name", f"{d['name']!r}: use 1 to 48 of A-Z a-z 0-9 _ . -, starting with a letter or digit")
     if d["steps"] < 1:
         raise ScenarioError("steps", f"must be >= 1, got {d['steps']}")
     if d["period_s"] <= 0:
