@@ -156,6 +156,20 @@ def test_obstacle_vertex_below_ground():
     assert refused(d).key == "obstacles[0].vertices"
 
 
+def test_obstacle_flat_polytope():
+    d = base()
+    del d["obstacles"][0]["footprint"], d["obstacles"][0]["height"]
+    d["obstacles"][0]["vertices"] = [[200, 200, 0], [220, 200, 0], [220, 220, 0], [200, 220, 0]]
+    assert refused(d).key == "obstacles[0].vertices"
+
+
+def test_obstacle_too_few_vertices():
+    d = base()
+    del d["obstacles"][0]["footprint"], d["obstacles"][0]["height"]
+    d["obstacles"][0]["vertices"] = [[200, 200, 0], [220, 200, 0], [210, 210, 10]]
+    assert refused(d).key == "obstacles[0].vertices"
+
+
 def test_obstacle_outside_area():
     d = base()
     d["obstacles"][0]["footprint"] = [[480.0, 100.0], [520.0, 100.0], [520.0, 180.0], [480.0, 180.0]]

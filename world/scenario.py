@@ -332,6 +332,8 @@ def _obstacle(key: str, spec: dict) -> Obstacle:
             raise ScenarioError(f"{key}.vertices", "a polytope needs at least 4 vertices")
         if np.any(pts[:, 2] < 0):
             raise ScenarioError(f"{key}.vertices", "vertices must be at or above the ground (z >= 0)")
+        if not np.any(pts[:, 2] > 0):
+            raise ScenarioError(f"{key}.vertices", "a polytope needs a vertex above the ground (z > 0)")
     else:
         fp = spec["footprint"]
         height = spec["height"]
