@@ -129,7 +129,7 @@ def scenarios(draw):
     return sc
 
 
-@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
 @given(scenarios())
 def test_truth_stays_in_every_set(sc):
     note(sc.to_toml())
