@@ -226,8 +226,14 @@ def screenshot(rrd: str | Path, out: str | Path, *, width: int = 1600, height: i
 
 
 def _serve_web(rrd: Path, port: int) -> int:
+    import signal
+
     from tools.screenshot import serve_rrd
 
+    def stop(signum, frame):  # SIGTERM as Ctrl-C: the viewer is stopped on the way out
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, stop)
     with serve_rrd(rrd, web_port=port) as served:
         print(f"Rerun web viewer on {served.viewer_url()} (127.0.0.1 only); Ctrl-C to stop")
         try:

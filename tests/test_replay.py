@@ -1,0 +1,195 @@
+"""``setfleet replay``: recordings from real logs, whole or cut short, served on the
+loopback only, and a screenshot taken in a real (headless) Chromium."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import time
+import urllib.parse
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+import shapely
+
+from protocol.messages import Fused
+from tools import rerun_map as M
+from tools.cli import main as setfleet
+from tools.inprocess import run_inprocess
+from tools.replay import ReplayError, read_log
+from tools.screenshot import colour_fraction, decode_png, find_chromium, is_blank, serve_rrd
+from world.scenario import load_scenario, with_overrides
+
+STEPS = 15
+
+
+@pytest.fixture(scope="module")
+def log(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("replay")
+    sc = with_overrides(load_scenario("paper-static"), **{"planner.kind": "lawnmower", "steps": STEPS})
+    run_inprocess(sc, out, "replay-test")
+    return out / "log.mcap"
+
+
+def all_messages(path: Path) -> list[tuple[str, int]]:
+    return [(rest, msg.step) for rest, msg in read_log(path).messages()]
+
+
+def rrd_verify(path: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([M.rerun_binary(), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60,
+                          env=M.quiet_env())
+
+
+def test_replay_writes_recording_next_to_the_log(log, tmp_path, capsys):
+    copy = tmp_path / "log.mcap"
+    shutil.copy(log, copy)
+    assert setfleet(["replay", str(copy)]) == 0
+    assert f"{STEPS} steps" in capsys.readouterr().out
+    rrd = tmp_path / "recording.rrd"
+    assert rrd.stat().st_size > 0
+    assert rrd_verify(rrd).returncode == 0
+    assert M.read_rrd(rrd).steps == set(range(STEPS))
+
+
+def test_replay_save_elsewhere(log, tmp_path):
+    out = tmp_path / "sub" / "x.rrd"
+    assert setfleet(["replay", str(log), "--save", str(out)]) == 0
+    assert out.exists() and not (tmp_path / "recording.rrd").exists()
+
+
+@pytest.mark.parametrize("fraction", [0.35, 0.6, 0.85])
+def test_a_truncated_log_replays_what_is_complete(log, tmp_path, fraction, capsys):
+    data = log.read_bytes()
+    cut = tmp_path / "log.mcap"
+    cut.write_bytes(data[: int(len(data) * fraction)])
+    full = all_messages(log)
+    stream = read_log(cut)
+    got = [(rest, msg.step) for rest, msg in stream.messages()]
+    assert stream.damaged is not None and not stream.complete
+    assert 0 < len(got) < len(full)
+    assert got == full[: len(got)], "the messages replayed are the log's first ones, in order"
+
+    assert setfleet(["replay", str(cut)]) == 0
+    err = capsys.readouterr().err
+    assert "damaged" in err
+    rrd = tmp_path / "recording.rrd"
+    assert rrd_verify(rrd).returncode == 0
+    back = M.read_rrd(rrd)
+    steps = {k for _, k in got}
+    assert back.steps == steps
+    # every fused set that made it is in the recording, with its area
+    for rest, msg in read_log(cut).messages():
+        if isinstance(msg, Fused):
+            comps = back.at[f"/uav/{msg.uav}/zbar"]
+            v = np.asarray(comps["Mesh3D:vertex_positions"][msg.step])
+            i = np.asarray(comps["Mesh3D:triangle_indices"][msg.step])
+            assert M.mesh_area(v, i) == pytest.approx(msg.undetected.area, rel=1e-5)
+
+
+def test_a_corrupted_chunk_stops_the_replay_there(log, tmp_path):
+    data = bytearray(log.read_bytes())
+    pos = len(data) // 2
+    data[pos] ^= 0xFF
+    bad = tmp_path / "log.mcap"
+    bad.write_bytes(bytes(data))
+    full = all_messages(log)
+    stream = read_log(bad)
+    got = [(rest, msg.step) for rest, msg in stream.messages()]
+    assert stream.damaged is not None
+    assert got == full[: len(got)] and len(got) < len(full)
+
+
+def test_a_log_cut_before_its_scenario_is_refused(log, tmp_path, capsys):
+    cut = tmp_path / "log.mcap"
+    cut.write_bytes(log.read_bytes()[:40])
+    with pytest.raises(ReplayError, match="scenario"):
+        read_log(cut)
+    assert setfleet(["replay", str(cut)]) == 1
+    assert "scenario" in capsys.readouterr().err
+    assert not (tmp_path / "recording.rrd").exists()
+
+
+def test_not_an_mcap_file_is_refused(tmp_path):
+    junk = tmp_path / "log.mcap"
+    junk.write_bytes(b"not a log at all" * 10)
+    with pytest.raises(ReplayError):
+        read_log(junk)
+
+
+def _listening(pid: int) -> list[tuple[str, int]]:
+    """(address, port) of every TCP socket that process ``pid`` listens on."""
+    inodes = set()
+    for fd in os.listdir(f"/proc/{pid}/fd"):
+        try:
+            target = os.readlink(f"/proc/{pid}/fd/{fd}")
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    out = []
+    for table, v6 in (("/proc/net/tcp", False), ("/proc/net/tcp6", True)):
+        try:
+            lines = Path(table).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            f = line.split()
+            if f[3] != "0A" or f[9] not in inodes:  # 0A: LISTEN
+                continue
+            host, port = f[1].split(":")
+            if v6:
+                addr = "::1" if host == "00000000000000000000000001000000" else host
+            else:
+                addr = ".".join(str(int(host[i:i + 2], 16)) for i in (6, 4, 2, 0))
+            out.append((addr, int(port, 16)))
+    return out
+
+
+def test_the_web_viewer_and_the_recording_are_served_on_the_loopback_only(log, tmp_path):
+    rrd = tmp_path / "recording.rrd"
+    M.log_to_rrd(log, rrd)
+    with serve_rrd(rrd) as served:
+        page = urllib.parse.urlsplit(served.web_url)
+        assert page.hostname == "127.0.0.1"
+        assert urllib.parse.urlsplit(served.rrd_url).hostname == "127.0.0.1"
+        t_end = time.monotonic() + 10
+        socks = _listening(served.process.pid)
+        while not socks and time.monotonic() < t_end:
+            time.sleep(0.2)
+            socks = _listening(served.process.pid)
+        assert socks, "the viewer listens somewhere"
+        assert all(addr in ("127.0.0.1", "::1") for addr, _ in socks), socks
+        assert page.port in {p for _, p in socks}
+        mine = _listening(os.getpid())
+        assert mine and all(addr in ("127.0.0.1", "::1") for addr, _ in mine), mine
+        with urllib.request.urlopen(served.rrd_url, timeout=10) as r:
+            assert r.read() == rrd.read_bytes()
+    assert served.process.poll() is not None, "the viewer is stopped on exit"
+
+
+@pytest.mark.skipif(find_chromium() is None, reason="Chromium is not installed (apt-get install chromium): "
+                                                    "the screenshot test needs a real browser")
+def test_screenshot_shows_the_map(log, tmp_path):
+    png = tmp_path / "shot.png"
+    copy = tmp_path / "log.mcap"
+    shutil.copy(log, copy)
+    t0 = time.monotonic()
+    assert setfleet(["replay", str(copy), "--screenshot", str(png), "--size", "1200x800", "--timeout", "150"]) == 0
+    took = time.monotonic() - t0
+    img = decode_png(png.read_bytes())
+    assert img.shape == (800, 1200, 3)
+    assert not is_blank(img)
+    zbar = colour_fraction(img, M.ZBAR, 12)
+    building = colour_fraction(img, M.BUILDING, 12)
+    assert zbar > 0.05, f"Zbar's amber covers {zbar:.1%} of the page"
+    assert building > 0.01, f"the buildings' slate covers {building:.1%} of the page"
+    # Both are drawn to the same scales (the map, the 3D view): their pixels are in the
+    # ratio of their areas at the last step.
+    sets = [msg for _, msg in read_log(log).messages() if isinstance(msg, Fused) and msg.step == STEPS - 1]
+    expected = shapely.intersection_all([f.undetected for f in sets]).area / sum(
+        o.footprint.area for o in load_scenario("paper-static").obstacles)
+    assert 0.7 * expected < zbar / building < 1.4 * expected, (zbar / building, expected)
+    print(f"screenshot in {took:.1f} s: Zbar {zbar:.1%}, buildings {building:.1%}")
