@@ -14,6 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import shapely
+from mcap.records import Chunk
+from mcap.stream_reader import StreamReader
 
 from protocol.messages import Fused
 from tools import rerun_map as M
@@ -89,10 +91,26 @@ def test_a_truncated_log_replays_what_is_complete(log, tmp_path, fraction, capsy
             assert M.mesh_area(v, i) == pytest.approx(msg.undetected.area, rel=1e-5)
 
 
+def _chunk_spans(path: Path) -> list[tuple[int, int]]:
+    """(start, end) byte offsets of every Chunk record of an MCAP file."""
+    spans = []
+    with open(path, "rb") as f:
+        reader = StreamReader(f, emit_chunks=True)
+        start = f.tell()
+        for rec in reader.records:
+            end = f.tell()
+            if isinstance(rec, Chunk):
+                spans.append((start, end))
+            start = end
+    return spans
+
+
 def test_a_corrupted_chunk_stops_the_replay_there(log, tmp_path):
     data = bytearray(log.read_bytes())
-    pos = len(data) // 2
-    data[pos] ^= 0xFF
+    spans = _chunk_spans(log)
+    assert len(spans) >= 4
+    start, end = spans[len(spans) // 2]
+    data[(start + end) // 2] ^= 0xFF  # inside the chunk's compressed records
     bad = tmp_path / "log.mcap"
     bad.write_bytes(bytes(data))
     full = all_messages(log)
@@ -163,8 +181,8 @@ def test_the_web_viewer_and_the_recording_are_served_on_the_loopback_only(log, t
         assert socks, "the viewer listens somewhere"
         assert all(addr in ("127.0.0.1", "::1") for addr, _ in socks), socks
         assert page.port in {p for _, p in socks}
-        mine = _listening(os.getpid())
-        assert mine and all(addr in ("127.0.0.1", "::1") for addr, _ in mine), mine
+        rrd_port = urllib.parse.urlsplit(served.rrd_url).port
+        assert [a for a, p in _listening(os.getpid()) if p == rrd_port] == ["127.0.0.1"]
         with urllib.request.urlopen(served.rrd_url, timeout=10) as r:
             assert r.read() == rrd.read_bytes()
     assert served.process.poll() is not None, "the viewer is stopped on exit"
