@@ -217,3 +217,27 @@ def test_mapper_finish_writes_the_last_steps_fleet_once(run, offline):
         assert len(offline.at["/metrics/phi/fleet"]["Scalars:scalars"][k]) == 1
     assert max(offline.at["/fleet/zbar"]["Mesh3D:vertex_positions"]) == STEPS - 1
     assert not math.isnan(offline.at["/metrics/phi/fleet"]["Scalars:scalars"][STEPS - 1][0])
+
+
+def test_links_are_coloured_by_what_became_of_each_estimate(tmp_path):
+    sc = with_overrides(load_scenario("paper-static"), **{
+        "planner.kind": "lawnmower", "steps": 8, "faults.drop_probability": 0.4, "faults.delay_steps": 1,
+        "faults.partitions": [{"from_step": 2, "to_step": 4, "edges": [[0, 1]]}]})
+    run_inprocess(sc, tmp_path, "links-test")
+    M.log_to_rrd(tmp_path / "log.mcap", tmp_path / "recording.rrd")
+    back = M.read_rrd(tmp_path / "recording.rrd")
+    seen = set()
+    for m in iter_messages(tmp_path / "log.mcap"):
+        f = decode_for_key(m.rest, m.data)
+        if not isinstance(f, Fused):
+            continue
+        senders = {link.sender for link in f.links if link.sender != f.uav}
+        for j in senders:
+            links = [link for link in f.links if link.sender == j]
+            ent = back.at[f"/uav/{f.uav}/links/{j}"]
+            rgba = [(r << 24) | (g << 16) | (b << 8) | 0xFF for r, g, b in (M.LINK_COLOURS[x.status] for x in links)]
+            assert ent["LineStrips3D:colors"][f.step] == rgba
+            assert [lab.split()[0] for lab in ent["LineStrips3D:labels"][f.step]] == [x.status for x in links]
+            assert len(ent["LineStrips3D:strips"][f.step]) == len(links)
+            seen |= {x.status for x in links}
+    assert {"dropped", "delayed", "partitioned"} <= seen, seen

@@ -213,6 +213,24 @@ def outline(g: BaseGeometry, z: float, colour, radius=LINE, label: str | None = 
                            show_labels=label is not None)
 
 
+def link_strips(src, dst, links) -> rr.LineStrips3D:
+    """Segments src -> dst, one per link entry, coloured by status and side by side.
+
+    A receiver may report a sender twice in one step: this step's estimate dropped, say,
+    and an older one delivered late (status delivered, age > 0).
+    """
+    s, d = np.asarray(src, float), np.asarray(dst, float)
+    v = d - s
+    n = np.array([-v[1], v[0]]) / max(float(np.hypot(*v)), 1e-9)
+    strips, colours, labels = [], [], []
+    for q, link in enumerate(links):
+        off = n * 3.0 * (q - (len(links) - 1) / 2)
+        strips.append([[*(s + off), Z_LINK], [*(d + off), Z_LINK]])
+        colours.append(LINK_COLOURS.get(link.status, (0, 0, 0)))
+        labels.append(link.status + (f" {link.age}" if link.age else ""))
+    return rr.LineStrips3D(strips, colors=colours, radii=LINE, labels=labels, show_labels=False)
+
+
 def box_ring(b: tuple[float, float, float, float]) -> np.ndarray:
     x0, y0, x1, y1 = b
     return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1], [x0, y0]], dtype=float)
@@ -430,20 +448,15 @@ class RerunMapper:
                          rr.Points3D(lift(pts[1:], Z_PLAN), colors=col, radii=rr.Radius.ui_points(2.5)))
         else:
             self._log(f"{p}/plan")
-        shown = set()
+        by_sender: dict[int, list] = {}
         for link in m.links:
-            j = link.sender
-            src = self.pose.get(j)
-            if src is None or j == i:
-                continue
-            label = link.status + (f" {link.age}" if link.age else "")
-            self.rec.log(f"{p}/links/{j}", rr.LineStrips3D([[[src[0], src[1], Z_LINK], [m.x, m.y, Z_LINK]]],
-                                                           colors=LINK_COLOURS.get(link.status, (0, 0, 0)), radii=LINE,
-                                                           labels=label, show_labels=False))
-            shown.add(j)
-        for j in self.links_shown.get(i, set()) - shown:
+            if link.sender != i and link.sender in self.pose:
+                by_sender.setdefault(link.sender, []).append(link)
+        for j, links in sorted(by_sender.items()):
+            self.rec.log(f"{p}/links/{j}", link_strips(self.pose[j][:2], (m.x, m.y), links))
+        for j in self.links_shown.get(i, set()) - set(by_sender):
             self.rec.log(f"{p}/links/{j}", rr.Clear(recursive=False))
-        self.links_shown[i] = shown
+        self.links_shown[i] = set(by_sender)
         self.rec.log(f"metrics/phi/uav/{i}", rr.Scalars(m.phi))
         self.rec.log(f"metrics/undetected_area/uav/{i}", rr.Scalars(m.undetected.area))
         self.rec.log(f"metrics/detected/uav/{i}", rr.Scalars(len(m.targets)))
