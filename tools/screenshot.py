@@ -5,7 +5,8 @@ over two inherited file descriptors (3: commands in, 4: replies out, each messag
 JSON object ended by a NUL byte), so no debugging port is opened and no websocket
 client is needed. Rendering is software (SwiftShader through ANGLE), so it works on a
 machine with no GPU and no display. Every host name other than the loopback is made
-unresolvable, so the page cannot reach anything but the viewer served on 127.0.0.1.
+unresolvable and every other address is sent to a proxy that does not exist, so the
+page cannot reach anything but the viewer served on 127.0.0.1.
 
 :func:`serve_rrd` runs the viewer that ships with rerun-sdk (the ``rerun`` binary of
 the ``rerun_cli`` package) on 127.0.0.1 only: the web viewer over HTTP and the
@@ -175,8 +176,11 @@ def chromium_flags(user_data_dir: str, width: int, height: int) -> list[str]:
         "--mute-audio",
         "--password-store=basic",
         "--disable-features=MediaRouter,OptimizationHints,Translate",
-        # Only the loopback resolves: fonts, analytics or anything else outside fail fast.
+        # Only the loopback resolves, and anything else (an address given as digits too)
+        # goes to a proxy that is not there: fonts, analytics, updates all fail fast.
         "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE localhost, EXCLUDE 127.0.0.1",
+        "--proxy-server=http://127.0.0.1:9",
+        "--proxy-bypass-list=127.0.0.1;localhost",
         f"--user-data-dir={user_data_dir}",
         f"--window-size={width},{height}",
         "--remote-debugging-pipe",
