@@ -241,3 +241,28 @@ def test_links_are_coloured_by_what_became_of_each_estimate(tmp_path):
             assert len(ent["LineStrips3D:strips"][f.step]) == len(links)
             seen |= {x.status for x in links}
     assert {"dropped", "delayed", "partitioned"} <= seen, seen
+
+
+def test_fleet_entities_wait_for_every_uavs_fused_sets(tmp_path):
+    # With no communication the UAVs' sets differ, so a fleet entity made before every
+    # fused set of its step is in (UAV 0 may publish step k+1's state before UAV 2 has
+    # fused step k) would show.
+    sc = with_overrides(load_scenario("paper-static"), **{"planner.kind": "lawnmower", "steps": 8, "comms.graph": "none"})
+    run_inprocess(sc, tmp_path, "fleet-test")
+    M.log_to_rrd(tmp_path / "log.mcap", tmp_path / "recording.rrd")
+    back = M.read_rrd(tmp_path / "recording.rrd")
+    rep = audit(tmp_path / "log.mcap")
+    fused: dict[int, list[Fused]] = {}
+    for m in iter_messages(tmp_path / "log.mcap"):
+        f = decode_for_key(m.rest, m.data)
+        if isinstance(f, Fused):
+            fused.setdefault(f.step, []).append(f)
+    assert len({round(f.phi, 3) for f in fused[7]}) == sc.uavs.count, "the UAVs' Phi differ"
+    for k, fs in fused.items():
+        assert len(fs) == sc.uavs.count
+        assert back.at["/metrics/phi/fleet"]["Scalars:scalars"][k] == [pytest.approx(rep.phi[k], rel=1e-12)]
+        joint = shapely.intersection_all([f.undetected for f in fs])
+        assert back.at["/metrics/undetected_area/fleet_joint"]["Scalars:scalars"][k] == [pytest.approx(joint.area)]
+        assert _mesh_area(back, "/fleet/zbar", k) == pytest.approx(joint.area, rel=1e-5)
+        union = set().union(*(f.targets for f in fs))
+        assert back.at["/metrics/detected/fleet"]["Scalars:scalars"][k] == [len(union)]

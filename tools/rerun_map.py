@@ -40,8 +40,10 @@ is an outer bound of the truth, so their intersection is one too, and it is what
 fleet knows jointly. The fleet series ``metrics/phi/fleet`` and
 ``metrics/undetected_area/fleet`` are the means over UAVs, the same numbers as
 ``summary.json``; ``metrics/undetected_area/fleet_joint`` is the area of ``fleet/zbar``.
-The fleet entities of step k are written when step k is over (the first message of a
-later step, or :meth:`RerunMapper.finish`), so live they trail by one step.
+The fleet entities of step k are written once the fused sets of every UAV that published
+a state at step k are in (or the world has moved to step k+1, or at
+:meth:`RerunMapper.finish`); a fused set that comes later still is drawn for its UAV but
+left out of the fleet.
 
 Everything is drawn in 3D (z up, metres): Rerun draws filled meshes in 3D views only
 and its 2D views put y down, so the map is a 3D view looking straight down; the layers
@@ -242,6 +244,8 @@ def box_ring(b: tuple[float, float, float, float]) -> np.ndarray:
 class _StepFleet:
     """What the fused messages of one step say, for the fleet entities."""
 
+    expected: set[int] = field(default_factory=set)  # the UAVs that published a state this step
+    got: set[int] = field(default_factory=set)  # the UAVs whose fused sets are in
     zbar: list[BaseGeometry] = field(default_factory=list)
     targets: dict[int, list[BaseGeometry]] = field(default_factory=dict)
     phi: list[float] = field(default_factory=list)
@@ -267,8 +271,8 @@ class RerunMapper:
         self.track: dict[int, list[tuple[float, float, float]]] = {i: [] for i in range(n)}
         self.links_shown: dict[int, set[int]] = {i: set() for i in range(n)}
         self.had_detections: set[int] = set()
-        self.step = -1  # the step whose fleet entities are pending
-        self.fleet = _StepFleet()
+        self.pending: dict[int, _StepFleet] = {}  # steps whose fleet entities are not written yet
+        self.closed = -1  # the last step whose fleet entities are written
         self.steps_seen: set[int] = set()
         self.messages = 0
         self.fleet_targets_shown: set[int] = set()
@@ -359,9 +363,13 @@ class RerunMapper:
         self.static()
         self.messages += 1
         k = msg.step
-        if k > self.step:
-            self._close_step()
-            self.step = k
+        # A step's fused sets all precede the world's detections of the next step (the
+        # world waits for every state, which each UAV publishes after its fused sets),
+        # but not the other UAVs' states: UAV 0 may be at k+1 before UAV 2 has fused k.
+        if isinstance(msg, (Detections, Truth)):
+            self._close_steps_before(k)
+        else:
+            self._close_steps_before(k - 1)
         self.steps_seen.add(k)
         self._at(k)
         if isinstance(msg, Fused):
@@ -376,8 +384,8 @@ class RerunMapper:
             self._truth(msg)
 
     def finish(self) -> None:
-        """Write the pending step's fleet entities; call once when no message will follow."""
-        self._close_step()
+        """Write the pending steps' fleet entities; call once when no message will follow."""
+        self._close_steps_before(max(self.pending, default=-1) + 1)
 
     def close(self) -> None:
         """:meth:`finish`, then flush and close the stream's sinks (the .rrd gets its footer)."""
@@ -387,6 +395,8 @@ class RerunMapper:
 
     def _state(self, m: State) -> None:
         i = m.uav
+        if m.step > self.closed:
+            self.pending.setdefault(m.step, _StepFleet()).expected.add(i)
         self.pose[i] = (m.x, m.y, m.z, m.heading)
         tr = self.track.setdefault(i, [])
         if not tr or tr[-1] != (m.x, m.y, m.z):
@@ -460,18 +470,27 @@ class RerunMapper:
         self.rec.log(f"metrics/phi/uav/{i}", rr.Scalars(m.phi))
         self.rec.log(f"metrics/undetected_area/uav/{i}", rr.Scalars(m.undetected.area))
         self.rec.log(f"metrics/detected/uav/{i}", rr.Scalars(len(m.targets)))
-        if m.step == self.step:
-            f = self.fleet
-            f.zbar.append(m.undetected)
-            for j, z in m.targets.items():
-                f.targets.setdefault(j, []).append(z)
-            f.phi.append(m.phi)
-            f.area.append(m.undetected.area)
+        if m.step > self.closed:  # a fused set later than its step's fleet is left out of it
+            f = self.pending.setdefault(m.step, _StepFleet())
+            if i not in f.got:
+                f.got.add(i)
+                f.zbar.append(m.undetected)
+                for j, z in m.targets.items():
+                    f.targets.setdefault(j, []).append(z)
+                f.phi.append(m.phi)
+                f.area.append(m.undetected.area)
+            if f.expected and f.got >= f.expected:
+                self._close_steps_before(m.step + 1)
+                self._at(m.step)
 
-    def _close_step(self) -> None:
-        f, k = self.fleet, self.step
-        self.fleet = _StepFleet()
-        if k < 0 or not f.phi:
+    def _close_steps_before(self, k: int) -> None:
+        """Write the fleet entities of every pending step before ``k``, in order."""
+        for s in sorted(s for s in self.pending if s < k):
+            self._close_step(s, self.pending.pop(s))
+            self.closed = max(self.closed, s)
+
+    def _close_step(self, k: int, f: _StepFleet) -> None:
+        if not f.phi:
             return
         self._at(k)
         zbar = shapely.intersection_all(f.zbar) if len(f.zbar) > 1 else f.zbar[0]
