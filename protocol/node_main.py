@@ -30,6 +30,8 @@ def add_common_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mode", choices=["peer", "client"], help="Zenoh mode (default: the config's, else peer)")
     p.add_argument("--stats", metavar="FILE", help="write counters here as JSON at the end")
     p.add_argument("--startup-timeout", type=float, default=30.0, help="seconds to wait for the peers")
+    p.add_argument("--require", action="append", default=[], metavar="NAME",
+                   help="also wait for this process's liveliness token before starting (the supervisor uses it)")
     p.add_argument("-v", "--verbose", action="store_true")
 
 
@@ -50,7 +52,7 @@ def main(prog: str, make_actor: Callable[[Scenario, argparse.Namespace], Actor],
         return 2
     actor = make_actor(scenario, args)
     opts = ZenohOptions(args.listen, args.connect, args.config, args.mode)
-    bus = ZenohBus(actor, args.run_id, opts, run_key(), args.startup_timeout)
+    bus = ZenohBus(actor, args.run_id, opts, run_key(), args.startup_timeout, extra_required=args.require)
     bus.install_signal_handlers()
     t0 = time.monotonic()
     try:

@@ -83,12 +83,13 @@ class ZenohBus:
     """Runs one actor over a Zenoh session until it is done or told to stop."""
 
     def __init__(self, actor: Actor, run_id: str, opts: ZenohOptions, secret: bytes | None = None,
-                 startup_timeout_s: float = STARTUP_TIMEOUT_S):
+                 startup_timeout_s: float = STARTUP_TIMEOUT_S, extra_required: list[str] | None = None):
         self.actor = actor
         self.run_id = keys.check_run_id(run_id)
         self.opts = opts
         self.secret = secret
         self.startup_timeout_s = startup_timeout_s
+        self.extra_required = list(extra_required or [])
         self.inbox: queue.Queue = queue.Queue()
         self.stop = threading.Event()
         self.alive: set[str] = set()
@@ -146,7 +147,7 @@ class ZenohBus:
                 self.session = None
 
     def _loop(self) -> None:
-        required = set(self.actor.required_peers())
+        required = set(self.actor.required_peers()) | set(self.extra_required)
         deadline = time.monotonic() + self.startup_timeout_s
         started = False
         held: list = []
@@ -157,7 +158,7 @@ class ZenohBus:
                 started = True
                 self.started_at = time.monotonic()
                 self.actor.start(self)
-                for name in sorted(required - self.alive):
+                for name in sorted(set(self.actor.required_peers()) - self.alive):
                     self.actor.on_peer(name, False, self)
                 for item in held:
                     self._dispatch(item)

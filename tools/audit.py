@@ -16,7 +16,7 @@ from pathlib import Path
 import shapely
 from mcap.exceptions import McapError
 
-from protocol.messages import Estimate, Fused, ProtocolError, Truth, decode_for_key
+from protocol.messages import Detections, Estimate, Fused, ProtocolError, Truth, decode_for_key
 from tools.mcaplog import SCENARIO_METADATA, iter_messages, read_metadata
 from world.scenario import ScenarioError, parse_scenario
 
@@ -48,6 +48,15 @@ class AuditReport:
     messages: dict[str, int] = field(default_factory=dict)  # kind -> count
     scenario_name: str = ""
     alpha: float = 1.0
+    truth_steps: list[int] = field(default_factory=list)  # steps that have a world/truth
+    served: set = field(default_factory=set)  # (uav, step) with detections
+    fused_at: set = field(default_factory=set)  # (uav, step) with fused sets
+    unfinished: list[tuple[int, int]] = field(default_factory=list)  # (uav, step) served, never fused
+
+    @property
+    def complete(self) -> bool:
+        """Every step of the scenario is in the log (a run stopped early is not)."""
+        return self.truth_steps == list(range(self.steps))
 
     @property
     def ok(self) -> bool:
@@ -63,6 +72,12 @@ class AuditReport:
             f"messages   " + ", ".join(f"{k} {v}" for k, v in sorted(self.messages.items())),
             f"contain    {self.checks} checks, {len(self.violations)} violations",
         ]
+        if self.unfinished:
+            # Not a breach: a UAV back from a freeze abandons the step it was stopped in.
+            lines.append(f"note       served but never fused (uav, step): {self.unfinished[:10]}")
+        if not self.complete:
+            last = self.truth_steps[-1] if self.truth_steps else None
+            lines.append(f"steps      {len(self.truth_steps)} of {self.steps} in the log (last {last}): the run ended early")
         for v in self.violations[:10]:
             lines.append(f"  VIOLATION step {v.step} uav {v.uav} {v.kind}: target {v.target} {v.distance_m:.3g} m outside")
         final = next((p for p in reversed(self.phi) if p is not None), None)
@@ -119,6 +134,17 @@ def audit(path: str | Path) -> AuditReport:
     if current is not None:
         _audit_step(rep, current, step_msgs)
     rep.messages = dict(counts)
+    t = rep.truth_steps
+    if t and t != list(range(t[-1] + 1)):
+        missing = sorted(set(range(t[-1] + 1)) - set(t))
+        rep.breaches.append(f"steps without world/truth before the last one: {missing[:10]}")
+    # A UAV served at a step publishes its fused sets for it, unless it died or froze there.
+    last_seen = defaultdict(lambda: -1)
+    for uav, k in rep.served:
+        last_seen[uav] = max(last_seen[uav], k)
+    for uav, k in sorted(rep.served - rep.fused_at):
+        if k < last_seen[uav]:
+            rep.unfinished.append((uav, k))
     return rep
 
 
@@ -133,6 +159,12 @@ def _audit_step(rep: AuditReport, k: int, msgs: list) -> None:
             rep.breaches.append(f"step {k}: {len(truths)} world/truth messages")
         return
     truth = truths[0]
+    rep.truth_steps.append(k)
+    for m in msgs:
+        if isinstance(m, Detections):
+            rep.served.add((m.uav, k))
+        elif isinstance(m, Fused):
+            rep.fused_at.add((m.uav, k))
     pts = {j: shapely.Point(x, y) for j, x, y in truth.targets}
     fused_phi, fused_area, detected = [], [], set()
     for m in sets:

@@ -32,7 +32,7 @@ from protocol.zenoh_bus import RUN_KEY_ENV, ZenohOptions, session_config
 from tools.progress import StepBar
 from world.scenario import Scenario
 
-STALL_TIMEOUT_S = 60.0
+STALL_TIMEOUT_S = 30.0
 _STEP = re.compile(rb'^\{"step":(\d{1,9}),')  # our encoders put the step first
 RECORDER_GRACE_S = 15.0
 ESCALATION_S = (3.0, 2.0)  # after SIGINT, after SIGTERM
@@ -96,7 +96,9 @@ def plan_processes(sc: Scenario, out: Path, run_id: str, args) -> tuple[list[Pro
             a += ["--config", config]
         if mode:
             a += ["--mode", mode]
-        return a
+        # Nobody starts before the supervisor's session is linked to it: the kills and
+        # freezes it carries out hang on seeing every UAV's messages.
+        return a + ["--require", "supervisor"]
 
     py = sys.executable
     procs = [Proc("world", [py, "-m", "world", *common("world", hub_listen, user_connect)], True)]
@@ -175,6 +177,7 @@ def _supervise(sc: Scenario, run_id: str, procs: list[Proc], own: ZenohOptions, 
         sub = session.declare_subscriber(
             keys.full(run_id, "uav/*/*"), lambda s: q.put((str(s.key_expr), bytes(s.payload.to_bytes()[:48])))
         )
+        token = session.liveliness().declare_token(keys.full(run_id, keys.alive("supervisor")))
         while True:
             try:
                 key, head = q.get(timeout=0.1)
@@ -216,7 +219,6 @@ def _supervise(sc: Scenario, run_id: str, procs: list[Proc], own: ZenohOptions, 
             for p in procs:
                 rc = p.popen.poll()
                 if rc is not None and p.required and rc != 0:
-                    sub.undeclare()
                     return f"{p.name} exited with status {rc} before the run ended; see {p.log_path}"
             fleet_done = all(p.popen.poll() is not None for p in procs if p.name != "recorder")
             if fleet_done:
@@ -226,11 +228,10 @@ def _supervise(sc: Scenario, run_id: str, procs: list[Proc], own: ZenohOptions, 
                 except subprocess.TimeoutExpired:
                     pass
                 bar.update(sc.steps - 1)
-                sub.undeclare()
                 return None
             if time.monotonic() - last_progress > STALL_TIMEOUT_S and not any(p.stopped for p in procs):
-                sub.undeclare()
-                return f"no progress for {STALL_TIMEOUT_S:.0f} s; see the logs in {procs[0].log_path.parent}"
+                seen = ", ".join(f"uav {u} at {k}" for u, k in sorted(steps_seen.items())) or "nothing"
+                return f"no progress for {STALL_TIMEOUT_S:.0f} s (fused sets seen: {seen}); see the logs in {procs[0].log_path.parent}"
 
 
 def _signal(p: Proc, sig: int) -> None:

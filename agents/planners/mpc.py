@@ -55,16 +55,14 @@ from agents.raster import Grid, FovRaster, Window, overlap
 from world.scenario import Scenario
 from world.sensor import Camera
 
-CELL_M = 4.0
-BLOCK = 5  # exploration term on blocks of BLOCK x BLOCK cells
-ROUNDS = 2
-EXPLORE_WEIGHT = 0.1
-STALE_STEPS = 10
-EXPLORE_KINDS = ("dmax", "nearest", "voronoi", "mass", "vmass")
-MASS_LENGTH = 100.0
-FRONTIER = 0.0
-FRONTIER_R_M = 12.0
-EXPLORE = "dmax"
+CELL_M = 4.0  # raster cell of the prediction path
+BLOCK = 5  # the exploration term works on blocks of BLOCK x BLOCK cells (20 m)
+ROUNDS = 2  # best-response rounds over the team
+EXPLORE_KINDS = ("potential", "dmax", "nearest")
+EXPLORE = "potential"  # the default exploration term (see the module docstring)
+EXPLORE_WEIGHT = 0.1  # w = EXPLORE_WEIGHT x alpha x swath
+POTENTIAL_LENGTH_M = 50.0  # decay length of the "potential" term
+STALE_STEPS = 10  # neighbours last heard of longer ago are left out of the team
 
 
 @dataclass
@@ -77,7 +75,7 @@ class Member:
 @dataclass
 class Leaf:
     path: tuple[int, ...]
-    seen: float  # cells (or weighted cells) of Zbar newly seen along the path (others' fixed)
+    seen: int  # cells of Zbar newly seen along the path (others' fixed)
     detected: float  # predicted detected part of Phi at k + h
     end: Pose
 
@@ -162,13 +160,11 @@ class MpcPlanner(Planner):
 
     # --- the search ---------------------------------------------------------------------
     def plan(self, ctx: PlanContext) -> Plan:
+        return self.plan_on(ctx, self.grid.rasterise(ctx.sets.undetected))
+
+    def plan_on(self, ctx: PlanContext, zbar: np.ndarray) -> Plan:
+        """:meth:`plan` with Zbar already on the grid (``ctx.sets.undetected`` unused)."""
         g = self.grid
-        zbar = g.rasterise(ctx.sets.undetected)
-        if FRONTIER > 0:
-            rad = max(1, round(FRONTIER_R_M / g.cell))
-            weight = zbar * (1.0 + FRONTIER * g.box_mean(~zbar, rad))
-        else:
-            weight = None
         team = self._team(ctx)
         trees = {m.uav: self._tree(m.pose) for m in team}
         targets = [ctx.sets.targets[j] for j in sorted(ctx.sets.targets)]
@@ -178,7 +174,7 @@ class MpcPlanner(Planner):
         br, bc = np.nonzero(counts)
         mass = counts[br, bc].astype(float)
         pts = np.column_stack([g.x0 + (bc + 0.5) * BLOCK * g.cell, g.y0 + (br + 0.5) * BLOCK * g.cell])
-        # Each block belongs to the member nearest to it now (for explore = "voronoi").
+        # Each block belongs to the member nearest to it now (explore = "potential").
         if len(pts):
             mp = np.array([[m.pose.x, m.pose.y] for m in team])
             ids = np.array([m.uav for m in team])
@@ -191,7 +187,7 @@ class MpcPlanner(Planner):
             rounds_done += 1
             changed = False
             for m in team:
-                path, cost = self._best_response(m, team, seq, trees, zbar, forecasts, len(targets), paper_term, pts, owner, mass, weight)
+                path, cost = self._best_response(m, team, seq, trees, zbar, forecasts, len(targets), paper_term, pts, owner, mass)
                 if path != seq[m.uav]:
                     seq[m.uav] = path
                     changed = True
@@ -208,7 +204,7 @@ class MpcPlanner(Planner):
 
     def _best_response(self, m: Member, team: list[Member], seq: dict, trees: dict, zbar: np.ndarray,
                        forecasts: list[TargetForecast], n_targets: int, paper_term: float, pts: np.ndarray,
-                       owner: np.ndarray, mass: np.ndarray, weight: np.ndarray | None):
+                       owner: np.ndarray, mass: np.ndarray):
         others = [o for o in team if o.uav != m.uav]
         zrem = zbar.copy()
         other_fovs = [[trees[o.uav][seq[o.uav][:kappa]][1] for o in others] for kappa in range(1, self.h + 1)]
@@ -217,7 +213,7 @@ class MpcPlanner(Planner):
                 if not w.empty:
                     sl = zrem[w.r0 : w.r1, w.c0 : w.c1]
                     sl &= ~w.mask
-        base = float(np.count_nonzero(zrem)) if weight is None else float(np.sum(weight, where=zrem))
+        base = int(np.count_nonzero(zrem))
         # Per target and step: the grown set minus what the others see then.
         tracks = []
         for fc in forecasts:
@@ -245,10 +241,7 @@ class MpcPlanner(Planner):
                 if not w.empty:
                     sl = zrem[w.r0 : w.r1, w.c0 : w.c1]
                     newly = sl & w.mask
-                    if weight is None:
-                        n_new = int(np.count_nonzero(newly))
-                    else:
-                        n_new = float(np.sum(weight[w.r0 : w.r1, w.c0 : w.c1], where=newly))
+                    n_new = int(np.count_nonzero(newly))
                 nxt = areas
                 if tracks:
                     nxt = []
@@ -274,24 +267,7 @@ class MpcPlanner(Planner):
                         sl ^= newly
 
         walk((), 0, areas0)
-        ends = np.array([[lf.end.x, lf.end.y] for lf in leaves])
-        if self.explore in ("voronoi", "vmass") and len(pts):
-            sel = owner == m.uav
-            if not sel.any():
-                sel = np.ones(len(pts), dtype=bool)
-        else:
-            sel = np.ones(len(pts), dtype=bool)
-        pts_m, mass_m = pts[sel], mass[sel]
-        if len(pts_m):
-            d = np.sqrt(((ends[:, None, :] - pts_m[None, :, :]) ** 2).sum(axis=2))
-            if self.explore == "dmax":
-                dist = d.max(axis=1)
-            elif self.explore in ("mass", "vmass"):
-                dist = -(np.exp(-d / MASS_LENGTH) * mass_m[None, :]).sum(axis=1) * self.grid.cell_area / MASS_LENGTH
-            else:
-                dist = d.min(axis=1)
-        else:
-            dist = np.zeros(len(leaves))
+        dist = self._explore(m, np.array([[lf.end.x, lf.end.y] for lf in leaves]), pts, owner, mass)
         ca = self.alpha * self.grid.cell_area
         seed = seq[m.uav]
         best = None
@@ -301,3 +277,19 @@ class MpcPlanner(Planner):
             if best is None or key < best:
                 best = key
         return best[3], best[0]
+
+    def _explore(self, m: Member, ends: np.ndarray, pts: np.ndarray, owner: np.ndarray, mass: np.ndarray) -> np.ndarray:
+        """Member m's exploration term (before its weight) at each candidate end position."""
+        if len(pts) == 0:
+            return np.zeros(len(ends))
+        if self.explore == "potential":
+            sel = owner == m.uav
+            if sel.any():
+                pts, mass = pts[sel], mass[sel]
+        d = np.sqrt(((ends[:, None, :] - pts[None, :, :]) ** 2).sum(axis=2))
+        if self.explore == "dmax":
+            return d.max(axis=1)
+        if self.explore == "nearest":
+            return d.min(axis=1)
+        el = POTENTIAL_LENGTH_M
+        return -(np.exp(-d / el) * mass[None, :]).sum(axis=1) * (self.grid.cell_area / el)
