@@ -1,4 +1,6 @@
 import os
 
-# No analytics from tests (the Rerun helper checks the exact switch of the pinned version).
-os.environ.setdefault("RERUN_ANALYTICS", "0")
+# Rerun 0.41 sends no analytics when CI is set (CI sets CI=true); a stray force switch
+# must not turn them back on in a test. CI itself is not set here: Hypothesis would
+# change profile.
+os.environ.pop("FORCE_RERUN_ANALYTICS", None)

@@ -47,8 +47,15 @@ def cmd_run(args) -> int:
         from tools.inprocess import run_inprocess
         from tools.progress import StepBar
 
-        with StepBar(sc.steps, enabled=not args.quiet) as bar:
-            res = run_inprocess(sc, out, run_id, on_step=bar.update)
+        from tools.rerun_map import open_recording
+
+        mapper = open_recording(sc, rrd=out / "recording.rrd", recording_id=run_id, spawn=args.spawn,
+                                connect=args.rerun_connect, offline=not (args.spawn or args.rerun_connect))
+        try:
+            with StepBar(sc.steps, enabled=not args.quiet) as bar:
+                res = run_inprocess(sc, out, run_id, on_step=bar.update, tap=mapper.on_message)
+        finally:
+            mapper.close()
         extra = {"executor": "inprocess", "messages_published": res.published, "messages_recorded": res.recorded,
                  "rejected": res.rejected}
         wall = res.wall_s
@@ -69,7 +76,8 @@ def cmd_run(args) -> int:
     S.write(out, summ)
     if not args.quiet:
         print(S.table(summ))
-        print(f"wrote {out / 'log.mcap'}, {out / 'summary.json'}")
+        print(f"wrote {out / 'log.mcap'}, {out / 'recording.rrd'}, {out / 'summary.json'}")
+        print(f"replay: setfleet replay {out / 'log.mcap'} --spawn   (or open {out / 'recording.rrd'} in the Rerun viewer)")
     return 0 if rep.ok else 1
 
 

@@ -106,7 +106,10 @@ class RecorderActor(Actor):
 
 
 def _flags(ap) -> None:
-    ap.add_argument("--out", required=True, help="folder for log.mcap")
+    ap.add_argument("--out", required=True, help="folder for log.mcap and recording.rrd")
+    ap.add_argument("--no-rrd", action="store_true", help="do not write recording.rrd")
+    ap.add_argument("--spawn", action="store_true", help="also stream to a native Rerun viewer")
+    ap.add_argument("--rerun-connect", metavar="URL", help="also stream to the Rerun viewer at this gRPC URL")
 
 
 def _make(scenario: Scenario, args) -> RecorderActor:
@@ -114,12 +117,22 @@ def _make(scenario: Scenario, args) -> RecorderActor:
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    f = open(out / "log.mcap", "wb")
-    return RecorderActor(scenario, args.run_id, f)
+    mapper = None
+    if not args.no_rrd or args.spawn or args.rerun_connect:
+        from tools.rerun_map import open_recording
+
+        mapper = open_recording(scenario, rrd=None if args.no_rrd else out / "recording.rrd",
+                                recording_id=args.run_id, spawn=args.spawn, connect=args.rerun_connect)
+    actor = RecorderActor(scenario, args.run_id, open(out / "log.mcap", "wb"),
+                          on_message=mapper.on_message if mapper else None)
+    actor.mapper = mapper
+    return actor
 
 
 def _finish(actor: RecorderActor) -> None:
     actor.close()
+    if actor.mapper is not None:
+        actor.mapper.close()
 
 
 if __name__ == "__main__":

@@ -102,7 +102,9 @@ def plan_processes(sc: Scenario, out: Path, run_id: str, args) -> tuple[list[Pro
 
     py = sys.executable
     procs = [Proc("world", [py, "-m", "world", *common("world", hub_listen, user_connect)], True)]
-    procs.append(Proc("recorder", [py, "-m", "tools.recorder", "--out", str(out), *common("recorder", [], connect)], True))
+    rerun = (["--spawn"] if getattr(args, "spawn", False) else []) + (
+        ["--rerun-connect", args.rerun_connect] if getattr(args, "rerun_connect", None) else [])
+    procs.append(Proc("recorder", [py, "-m", "tools.recorder", "--out", str(out), *rerun, *common("recorder", [], connect)], True))
     for i in range(sc.uavs.count):
         procs.append(Proc(f"uav/{i}", [py, "-m", "agents", "--uav", str(i), *common(f"uav/{i}", [], connect)], False))
     return procs, ZenohOptions([], connect, config, mode)
