@@ -10,7 +10,9 @@ to k first), publishes the fused sets with Phi, FoV and plan, moves and predicts
 from __future__ import annotations
 
 import logging
+import time
 from collections import defaultdict
+from contextlib import contextmanager
 
 from agents import estimator as E
 from agents.dynamics import Pose, step
@@ -68,6 +70,21 @@ class UavActor(Actor):
         self.freeze_at = {fr.at_step for fr in f.freezes if fr.uav == uav}
         self.paused = False
         self.held: list[tuple[str, bytes]] = []
+        # Seconds spent per phase, one entry a step: measurement only (the bench reads
+        # them from the process's stats file); no decision depends on them.
+        self.timings: dict[str, list[float]] = defaultdict(list)
+        self._waiting_since: float | None = None
+
+    @contextmanager
+    def _timed(self, phase: str):
+        t = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.timings[phase].append(time.perf_counter() - t)
+
+    def stats(self) -> dict:
+        return {"timings": {k: v for k, v in self.timings.items()}, "resyncs": self.resyncs}
 
     # --- actor interface ------------------------------------------------------------
     def subscriptions(self) -> list[str]:
@@ -115,11 +132,13 @@ class UavActor(Actor):
         if self.paused:
             self.held.append((key, payload))
             return
+        t = time.perf_counter()
         try:
             msg = decode_for_key(key, payload)
         except ProtocolError as exc:
             self.reject(key, str(exc))
             return
+        self.timings["decode"].append(time.perf_counter() - t)
         if isinstance(msg, Detections):
             self._on_detections(msg, out)
         elif isinstance(msg, Estimate) and not isinstance(msg, Fused):
@@ -159,8 +178,12 @@ class UavActor(Actor):
         self.fov = self.sensor.visible(p.x, p.y, z, p.heading)
         boxes = [(d.target, _box(d.box)) for d in msg.detections]
         self.waiting_for = set(msg.served) & set(self.neighbours) if msg.served else set(self.neighbours)
-        self.local = E.correct(self.sets, self.fov, boxes, self.free)
-        out.publish(keys.estimate(self.uav), self._estimate(Estimate, self.local).encode())
+        with self._timed("correct"):
+            self.local = E.correct(self.sets, self.fov, boxes, self.free)
+        with self._timed("encode"):
+            payload = self._estimate(Estimate, self.local).encode()
+        out.publish(keys.estimate(self.uav), payload)
+        self._waiting_since = time.perf_counter()
         self.phase = "neighbours"
         self._try_fuse(out)
 
@@ -174,6 +197,9 @@ class UavActor(Actor):
         got = self.inbox.get(self.k, {})
         if any(j not in got for j in self.waiting_for & self.live):
             return
+        if self._waiting_since is not None:
+            self.timings["wait"].append(time.perf_counter() - self._waiting_since)
+            self._waiting_since = None
         k = self.k
         received: list[E.SetEstimate] = []
         links: list[Link] = []
@@ -200,13 +226,17 @@ class UavActor(Actor):
             received.append(E.predict(E.SetEstimate(msg.targets, msg.undetected), self.motion, k - msg.step))
             self._remember(msg)
             links.append(Link(msg.uav, "delivered", k - msg.step))
-        fused = E.fuse(self.local, received)
-        fused = E.bound_complexity(fused, MAX_SET_VERTICES, SIMPLIFY_TOL_M)
+        with self._timed("fuse"):
+            fused = E.fuse(self.local, received)
+            fused = E.bound_complexity(fused, MAX_SET_VERTICES, SIMPLIFY_TOL_M)
         ctx = PlanContext(self.uav, k, self.pose, fused, tuple(self.known[j] for j in sorted(self.known)), self.scenario, self.sensor)
-        plan = self.planner.plan(ctx)
+        with self._timed("plan"):
+            plan = self.planner.plan(ctx)
         self.plan = plan.positions
         phi = E.phi(fused, self.scenario.planner.alpha)
-        out.publish(keys.fused(self.uav), self._estimate(Fused, fused, phi=phi, fov=self.fov, links=tuple(links)).encode())
+        with self._timed("encode_fused"):
+            payload = self._estimate(Fused, fused, phi=phi, fov=self.fov, links=tuple(links)).encode()
+        out.publish(keys.fused(self.uav), payload)
         self.inbox.pop(k, None)
         if k == self.scenario.steps - 1:
             self.phase = "done"
@@ -216,7 +246,8 @@ class UavActor(Actor):
             return
         u = self.scenario.uavs
         self.pose = step(self.pose, plan.turns[0], u.speed_mps, self.scenario.period_s, u.max_turn_rad)
-        self.sets = E.predict(fused, self.motion)
+        with self._timed("predict"):
+            self.sets = E.predict(fused, self.motion)
         self.k += 1
         self.phase = "detections"
         self._publish_state(out)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import resource
 import sys
 import time
 from pathlib import Path
@@ -69,6 +70,7 @@ def main(prog: str, make_actor: Callable[[Scenario, argparse.Namespace], Actor],
                 "done": actor.done,
                 "wall_s": time.monotonic() - t0,
                 "startup_s": (bus.started_at - t0) if bus.started_at else None,
+                "max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
                 **getattr(actor, "stats", lambda: {})(),
             }
             Path(args.stats).write_text(json.dumps(stats), encoding="utf-8")

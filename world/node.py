@@ -10,6 +10,8 @@ the next step early; that one is kept).
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from protocol import keys
@@ -35,6 +37,10 @@ class WorldActor(Actor):
         self.states: dict[int, State] = {}
         self.early: dict[int, State] = {}  # states for k+1
         self.finished = False
+        self.step_times: list[float] = []  # seconds per step: measurement only
+
+    def stats(self) -> dict:
+        return {"timings": {"world_step": self.step_times}}
 
     def subscriptions(self) -> list[str]:
         return ["uav/*/state"]
@@ -86,6 +92,7 @@ class WorldActor(Actor):
             return
         if any(i not in self.states for i in self.expected) or not self.states:
             return
+        t0 = time.perf_counter()
         k, sc = self.k, self.scenario
         w = sc.sensor.noise_box_m
         uavs = []
@@ -103,6 +110,7 @@ class WorldActor(Actor):
         out.publish(keys.WORLD_TRUTH, Truth(k, k * sc.period_s, targets, tuple(uavs)).encode())
         self.expected = set(served) & self.alive
         self.states, self.early = self.early, {}
+        self.step_times.append(time.perf_counter() - t0)
         if k == sc.steps - 1:
             self.finished = True
             return
