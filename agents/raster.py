@@ -216,7 +216,9 @@ def in_convex(hull: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
     if len(hull) < 3:
         return np.zeros((len(ys), len(xs)), dtype=bool)
     q = hull
-    e = np.roll(q, -1, axis=0) - q  # edge vectors
+    e = np.empty_like(q)
+    e[:-1] = q[1:] - q[:-1]
+    e[-1] = q[0] - q[-1]  # edge vectors
     # cross(e, p - q) >= 0 for every edge: e_x (y - q_y) - e_y (x - q_x)
     a = e[:, 0, None] * (ys[None, :] - q[:, 1, None])  # (E, rows)
     b = e[:, 1, None] * (xs[None, :] - q[:, 0, None])  # (E, cols)
@@ -266,6 +268,18 @@ class FovRaster:
             ratio = None if tall else v[:, 2] / (self.z - v[:, 2])
             self.obstacles.append((o, scale, o.footprint.bounds, v[:, :2] * (1 + ratio[:, None]) if ratio is not None else None, ratio))
         self.all_inside = bool(grid.inside.all())
+
+    def prefill(self, headings) -> int:
+        """Compute the footprint masks of these headings for every offset in a cell."""
+        n = 0
+        for h in headings:
+            ha = round(h / self.ang_q) % self.n_ang
+            for fx in range(self.sub):
+                for fy in range(self.sub):
+                    if (fx, fy, ha) not in self.fp_cache:
+                        self._footprint(fx, fy, ha)
+                        n += 1
+        return n
 
     def key(self, x: float, y: float, heading: float) -> tuple[int, int, int]:
         return (round(x / self.pos_q), round(y / self.pos_q), round(heading / self.ang_q) % self.n_ang)

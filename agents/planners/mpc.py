@@ -107,6 +107,13 @@ class MpcPlanner(Planner):
         wx, wy = scenario.sensor.noise_box_m
         self.box_area = 4.0 * wx * wy
         self.w_add = explore_weight * spec.alpha * Camera.from_scenario(scenario).swath_m(u.altitude_m)
+        # Headings stay on a lattice when the options are evenly spaced and divide the
+        # full turn: compute those footprints now rather than during the first steps.
+        if len(self.options) > 1:
+            gap = self.options[1] - self.options[0]
+            turns = 2 * math.pi / gap
+            if abs(turns - round(turns)) < 1e-6 and round(turns) <= 64:
+                self.fovs.prefill(h0 + j * gap for _, _, h0 in u.start for j in range(round(turns)))
         self.last_plan: tuple[tuple[float, float], ...] = ()
         self.last_step: int | None = None
         self.last: dict = {}  # diagnostics of the last call (predicted costs, team, rounds)
