@@ -11,4 +11,4 @@ def _flags(ap):
 
 
 if __name__ == "__main__":
-    sys.exit(main("uav", lambda sc, args: UavActor(sc, args.uav), _flags))
+    sys.exit(main("uav", lambda sc, args: UavActor(sc, args.uav, args.realtime), _flags))

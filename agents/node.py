@@ -16,6 +16,7 @@ from contextlib import contextmanager
 
 from agents import estimator as E
 from agents.dynamics import Pose, step
+from agents.geometry import EMPTY
 from agents.planners import make_planner
 from agents.planners.base import Neighbour, PlanContext
 from protocol import graph, keys
@@ -35,8 +36,11 @@ SIMPLIFY_TOL_M = 0.25
 
 
 class UavActor(Actor):
-    def __init__(self, scenario: Scenario, uav: int):
+    def __init__(self, scenario: Scenario, uav: int, wall_period_s: float | None = None):
         super().__init__()
+        self.wall_period_s = wall_period_s  # None: lockstep; else realtime, deadlines
+        self.deadline: float | None = None
+        self.overdue: list[tuple[Estimate, float]] = []  # realtime: estimates past their step
         self.scenario = scenario
         self.uav = uav
         self.name = f"uav/{uav}"
@@ -55,12 +59,14 @@ class UavActor(Actor):
         self.local: E.SetEstimate | None = None  # k|k, after correction
         self.k = 0
         self.phase = "idle"  # idle -> detections -> neighbours -> (next step) ... -> done
-        self.inbox: dict[int, dict[int, Estimate]] = defaultdict(dict)  # step -> sender -> estimate
+        # step -> sender -> (estimate, wall time it is available at: receipt + injected latency)
+        self.inbox: dict[int, dict[int, tuple[Estimate, float]]] = defaultdict(dict)
         self.late: dict[int, list[Estimate]] = defaultdict(list)  # fuse step -> delayed estimates
         self.known: dict[int, Neighbour] = {}  # last delivered pose and plan per neighbour
         self.plan: tuple[tuple[float, float], ...] = ()
         self.fov = None
         self.resyncs = 0
+        self.skipped = 0  # realtime: steps the world did not serve in time
         # Faults of [faults] that concern this UAV. At a kill it halts after its fused
         # sets of the step before; at a freeze it pauses once its state is out. Either
         # way the executor (or the supervisor) does the rest at a point that does not
@@ -84,7 +90,7 @@ class UavActor(Actor):
             self.timings[phase].append(time.perf_counter() - t)
 
     def stats(self) -> dict:
-        return {"timings": {k: v for k, v in self.timings.items()}, "resyncs": self.resyncs}
+        return {"timings": {k: v for k, v in self.timings.items()}, "resyncs": self.resyncs, "skipped": self.skipped}
 
     # --- actor interface ------------------------------------------------------------
     def subscriptions(self) -> list[str]:
@@ -108,6 +114,33 @@ class UavActor(Actor):
             return
         self.phase = "detections"
         self._publish_state(out)
+
+    @property
+    def realtime(self) -> bool:
+        return self.wall_period_s is not None
+
+    def _available_at(self, msg: Estimate) -> float:
+        if not self.realtime or self.clock is None:
+            return 0.0
+        return self.clock() + self.links.latency_s(msg.uav, self.uav, msg.step)
+
+    def on_tick(self, now_s: float, out: Outbox) -> None:
+        if not self.realtime or self.paused or self.deadline is None:
+            return
+        if self.phase == "neighbours":
+            self._try_fuse(out)
+        elif self.phase == "detections" and now_s > self.deadline + self.wall_period_s:
+            # The world did not serve this step in time: nothing seen is nothing
+            # learnt, the predicted sets stand as they are.
+            self.deadline += self.wall_period_s
+            self.waiting_for = set(self.neighbours)
+            self.local = self.sets
+            self.fov = EMPTY
+            out.publish(keys.estimate(self.uav), self._estimate(Estimate, self.local).encode())
+            self._waiting_since = time.perf_counter()
+            self.phase = "neighbours"
+            self.skipped += 1
+            self._try_fuse(out)
 
     def resume(self, out: Outbox) -> None:
         """Back from a freeze: what arrived meanwhile is handled now, in order."""
@@ -142,8 +175,12 @@ class UavActor(Actor):
         if isinstance(msg, Detections):
             self._on_detections(msg, out)
         elif isinstance(msg, Estimate) and not isinstance(msg, Fused):
+            at = self._available_at(msg)
             if msg.uav not in self.neighbours:
                 self.reject(key, f"UAV {msg.uav} is not a neighbour")
+            elif self.realtime and msg.step < self.k:
+                # It missed its deadline: used later, predicted forward, as a stale one.
+                self.overdue.append((msg, at))
             elif msg.step < self.k - self.scenario.faults.delay_steps:
                 self.reject(key, f"estimate of step {msg.step} is stale (now {self.k})")
             elif msg.step >= self.scenario.steps:
@@ -153,11 +190,11 @@ class UavActor(Actor):
                 # behind (frozen, or its state came too late). Catch up instead of waiting.
                 self._resync(msg.step + 2, out)
                 if msg.step >= self.k - self.scenario.faults.delay_steps:
-                    self.inbox[msg.step][msg.uav] = msg
+                    self.inbox[msg.step][msg.uav] = (msg, at)
             elif msg.step in self.inbox and msg.uav in self.inbox[msg.step]:
                 self.reject(key, f"second estimate from UAV {msg.uav} for step {msg.step}")
             else:
-                self.inbox[msg.step][msg.uav] = msg
+                self.inbox[msg.step][msg.uav] = (msg, at)
                 self._try_fuse(out)
         else:
             self.reject(key, f"unexpected {type(msg).__name__}")
@@ -178,6 +215,8 @@ class UavActor(Actor):
         self.fov = self.sensor.visible(p.x, p.y, z, p.heading)
         boxes = [(d.target, _box(d.box)) for d in msg.detections]
         self.waiting_for = set(msg.served) & set(self.neighbours) if msg.served else set(self.neighbours)
+        if msg.deadline is not None:
+            self.deadline = msg.deadline
         with self._timed("correct"):
             self.local = E.correct(self.sets, self.fov, boxes, self.free)
         with self._timed("encode"):
@@ -195,8 +234,15 @@ class UavActor(Actor):
         if self.phase != "neighbours":
             return
         got = self.inbox.get(self.k, {})
-        if any(j not in got for j in self.waiting_for & self.live):
+        now = self.clock() if (self.realtime and self.clock is not None) else 0.0
+        missing = [j for j in self.waiting_for & self.live if j not in got or got[j][1] > now]
+        if missing and not (self.realtime and self.deadline is not None and now >= self.deadline):
             return
+        if self.realtime:
+            # Past the deadline: what is not in yet is used later, as a stale estimate.
+            for j in list(got):
+                if got[j][1] > now:
+                    self.overdue.append(got.pop(j))
         if self._waiting_since is not None:
             self.timings["wait"].append(time.perf_counter() - self._waiting_since)
             self._waiting_since = None
@@ -204,9 +250,9 @@ class UavActor(Actor):
         received: list[E.SetEstimate] = []
         links: list[Link] = []
         for j in self.neighbours:
-            msg = got.get(j)
+            msg = got.get(j, (None, 0.0))[0]
             if msg is None:
-                links.append(Link(j, "lost"))
+                links.append(Link(j, "delayed" if any(m.uav == j for m, _ in self.overdue) else "lost"))
                 continue
             if not graph.in_range(self.scenario.comms, (self.pose.x, self.pose.y), (msg.x, msg.y)):
                 links.append(Link(j, "out_of_range"))
@@ -221,7 +267,9 @@ class UavActor(Actor):
                 received.append(E.SetEstimate(msg.targets, msg.undetected))
                 self._remember(msg)
                 links.append(Link(j, "delivered"))
-        for msg in sorted(self.late.pop(k, []), key=lambda m: (m.uav, m.step)):
+        due = [m for m, at in self.overdue if at <= now]
+        self.overdue = [(m, at) for m, at in self.overdue if at > now]
+        for msg in sorted(self.late.pop(k, []) + due, key=lambda m: (m.uav, m.step)):
             # Sets of step k - d hold the targets at k - d: predict them to k first.
             received.append(E.predict(E.SetEstimate(msg.targets, msg.undetected), self.motion, k - msg.step))
             self._remember(msg)

@@ -32,6 +32,9 @@ class Actor(ABC):
     def __init__(self) -> None:
         self.rejected: Counter[str] = Counter()  # reason -> count
         self.published = 0
+        # Wall-clock seconds since the epoch, set by a real transport. Lockstep logic
+        # never reads it; realtime mode (deadlines instead of barriers) does.
+        self.clock: Callable[[], float] | None = None
 
     @abstractmethod
     def subscriptions(self) -> list[str]:

@@ -223,14 +223,19 @@ class Detections(Message):
     # The UAVs the world serves at this step: those a UAV waits for estimates from. A
     # UAV back from a freeze is served again only once it has caught up.
     served: tuple[int, ...] = ()
+    # Realtime mode: wall-clock time (s since the epoch) by which to fuse this step.
+    deadline: float | None = None
 
     def to_json(self) -> dict:
-        return {
+        d = {
             "step": self.step,
             "uav": self.uav,
             "detections": [{"target": d.target, "box": list(d.box)} for d in self.detections],
             "served": list(self.served),
         }
+        if self.deadline is not None:
+            d["deadline"] = self.deadline
+        return d
 
     @classmethod
     def from_json(cls, d: dict) -> Detections:
@@ -251,7 +256,8 @@ class Detections(Message):
             seen.add(t)
             dets.append(Detection(t, bx))
         served = tuple(sorted({_int(u, "served") for u in _list(d.get("served", []), "served")}))
-        return cls(_int(_get(d, "step", ""), "step"), _int(_get(d, "uav", ""), "uav"), tuple(dets), served)
+        deadline = _num(d["deadline"], "deadline") if d.get("deadline") is not None else None
+        return cls(_int(_get(d, "step", ""), "step"), _int(_get(d, "uav", ""), "uav"), tuple(dets), served, deadline)
 
 
 Detections.SCHEMA = _schema(
@@ -268,6 +274,7 @@ Detections.SCHEMA = _schema(
             },
         },
         "served": {"type": "array", "items": _INT},
+        "deadline": _NUM,
     },
     ["step", "uav", "detections"],
 )

@@ -33,6 +33,8 @@ def add_common_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--startup-timeout", type=float, default=30.0, help="seconds to wait for the peers")
     p.add_argument("--require", action="append", default=[], metavar="NAME",
                    help="also wait for this process's liveliness token before starting (the supervisor uses it)")
+    p.add_argument("--realtime", type=float, metavar="WALL_PERIOD_S",
+                   help="realtime mode: a step every WALL_PERIOD_S seconds, deadlines instead of barriers")
     p.add_argument("-v", "--verbose", action="store_true")
 
 

@@ -37,6 +37,7 @@ LEASE_MS = 3000  # a frozen or unreachable peer is declared dead after this
 # Zenoh orders data and liveliness on different priorities: a token's undeclaration can
 # overtake the last puts. A finished actor keeps its session this long before leaving.
 LINGER_S = 0.3
+TICK_S = 0.005  # how often an idle actor is told the time (realtime deadlines)
 
 
 @dataclass
@@ -130,6 +131,7 @@ class ZenohBus:
         signal.signal(signal.SIGCONT, lambda signum, frame: self.inbox.put(("resume", None, None, None)))
 
     def run(self) -> None:
+        self.actor.clock = time.time
         prefix = keys.prefix(self.run_id)
         with zenoh.open(session_config(self.opts)) as session:
             self.session = session
@@ -167,11 +169,13 @@ class ZenohBus:
                 time.sleep(LINGER_S)
                 return
             try:
-                item = self.inbox.get(timeout=0.05)
+                item = self.inbox.get(timeout=TICK_S)
             except queue.Empty:
                 if started:
-                    self.actor.on_tick(time.monotonic(), self)
+                    self.actor.on_tick(time.time(), self)
                 continue
+            if started:
+                self.actor.on_tick(time.time(), self)
             if item[0] == "resume":
                 if started and hasattr(self.actor, "resume"):
                     self.actor.resume(self)

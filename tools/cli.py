@@ -43,6 +43,12 @@ def cmd_run(args) -> int:
     out = Path(args.out or f"runs/{sc.name}")
     out.mkdir(parents=True, exist_ok=True)
     run_id = args.run_id or f"{sc.name}-{secrets.token_hex(4)}"
+    if args.realtime and args.executor == "inprocess":
+        print("setfleet run: --realtime needs --executor processes (in-process runs are lockstep)", file=sys.stderr)
+        return 2
+    if args.time_scale <= 0:
+        print("setfleet run: --time-scale must be > 0", file=sys.stderr)
+        return 2
     if args.executor == "inprocess":
         from tools.inprocess import run_inprocess
         from tools.progress import StepBar
@@ -114,6 +120,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--seed", type=int, help="override seed")
     r.add_argument("--steps", type=int, help="override steps")
     r.add_argument("--realtime", action="store_true", help="wall-clock period with deadlines instead of barriers")
+    r.add_argument("--time-scale", type=float, default=1.0, metavar="F",
+                   help="with --realtime: a step takes F x period_s of wall time (0.25: four times faster)")
     r.add_argument("--quiet", action="store_true", help="no progress bar, no table")
     r.add_argument("--spawn", action="store_true", help="also stream to a native Rerun viewer")
     r.add_argument("--rerun-connect", metavar="URL", help="also stream to a Rerun viewer at this gRPC URL")

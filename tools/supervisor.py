@@ -96,6 +96,8 @@ def plan_processes(sc: Scenario, out: Path, run_id: str, args) -> tuple[list[Pro
             a += ["--config", config]
         if mode:
             a += ["--mode", mode]
+        if getattr(args, "realtime", False):
+            a += ["--realtime", repr(sc.period_s * getattr(args, "time_scale", 1.0))]
         # Nobody starts before the supervisor's session is linked to it: the kills and
         # freezes it carries out hang on seeing every UAV's messages.
         return a + ["--require", "supervisor"]

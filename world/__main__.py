@@ -6,4 +6,4 @@ from protocol.node_main import main
 from world.node import WorldActor
 
 if __name__ == "__main__":
-    sys.exit(main("world", lambda sc, args: WorldActor(sc)))
+    sys.exit(main("world", lambda sc, args: WorldActor(sc, args.realtime)))

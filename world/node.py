@@ -6,6 +6,10 @@ k-1 that is still alive, computes each one's visible FoV and detections, publish
 moves the targets to k+1. A UAV that comes back from a freeze is not waited for: it is
 served again from the first step whose state it sends in time (it may send the state of
 the next step early; that one is kept).
+
+In realtime mode the barrier holds for step 0 only: from then on step k happens at
+t0 + k x wall period, with whatever states are in, and each UAV is given a deadline
+(``deadline`` in its detections) by which to fuse.
 """
 
 from __future__ import annotations
@@ -22,11 +26,17 @@ from world.sensor import SensorModel
 from world.targets import TargetMotion, detect, noise
 
 
+# In realtime mode a UAV must fuse step k by t0 + (k + this) x wall period.
+DEADLINE_FRACTION = 0.75
+
+
 class WorldActor(Actor):
     name = "world"
 
-    def __init__(self, scenario: Scenario):
+    def __init__(self, scenario: Scenario, wall_period_s: float | None = None):
         super().__init__()
+        self.wall_period_s = wall_period_s  # None: lockstep
+        self.t0: float | None = None
         self.scenario = scenario
         self.sensor = SensorModel.from_scenario(scenario)
         self.motion = TargetMotion(scenario)
@@ -38,9 +48,10 @@ class WorldActor(Actor):
         self.early: dict[int, State] = {}  # states for k+1
         self.finished = False
         self.step_times: list[float] = []  # seconds per step: measurement only
+        self.late_steps = 0  # realtime: steps served more than a period late
 
     def stats(self) -> dict:
-        return {"timings": {"world_step": self.step_times}}
+        return {"timings": {"world_step": self.step_times}, "late_steps": self.late_steps}
 
     def subscriptions(self) -> list[str]:
         return ["uav/*/state"]
@@ -79,24 +90,39 @@ class WorldActor(Actor):
         elif msg.step == self.k and msg.uav not in self.states:
             self.states[msg.uav] = msg
             self._try_step(out)
-        elif msg.step == self.k + 1 and msg.uav not in self.early and msg.uav not in self.expected:
+        elif msg.step == self.k + 1 and msg.uav not in self.early and (
+            msg.uav not in self.expected or self.wall_period_s is not None
+        ):
             self.early[msg.uav] = msg
         else:
             self.reject(key, f"state of step {msg.step} while at step {self.k}")
 
-    def _try_step(self, out: Outbox) -> None:
+    def on_tick(self, now_s: float, out: Outbox) -> None:
+        if self.wall_period_s is not None and self.t0 is not None and not self.finished:
+            if now_s >= self.t0 + self.k * self.wall_period_s:
+                self._try_step(out, on_time=True)
+
+    def _try_step(self, out: Outbox, on_time: bool = False) -> None:
         if self.finished:
             return
         if not self.alive:
             self.finished = True
             return
-        if any(i not in self.states for i in self.expected) or not self.states:
+        realtime = self.wall_period_s is not None and self.t0 is not None
+        if realtime and not on_time:
+            return  # the clock decides, not the barrier
+        if not realtime and (any(i not in self.states for i in self.expected) or not self.states):
             return
+        if realtime and self.clock is not None and self.clock() - (self.t0 + self.k * self.wall_period_s) > self.wall_period_s:
+            self.late_steps += 1  # served more than a period late: the machine is too slow
         t0 = time.perf_counter()
         k, sc = self.k, self.scenario
         w = sc.sensor.noise_box_m
         uavs = []
         served = tuple(sorted(self.states))
+        if self.wall_period_s is not None and self.t0 is None and self.clock is not None:
+            self.t0 = self.clock()  # step 0, after its barrier, sets the clock
+        deadline = (self.t0 + (k + DEADLINE_FRACTION) * self.wall_period_s) if self.t0 is not None else None
         for i in served:
             s = self.states[i]
             fov = self.sensor.visible(s.x, s.y, s.z, s.heading)
@@ -104,7 +130,7 @@ class WorldActor(Actor):
             for j in detect(fov, self.positions):
                 y = self.positions[j] + noise(sc.seed, k, i, j, w)
                 dets.append(Detection(j, (y[0] - w[0], y[1] - w[1], y[0] + w[0], y[1] + w[1])))
-            out.publish(keys.detections(i), Detections(k, i, tuple(dets), served).encode())
+            out.publish(keys.detections(i), Detections(k, i, tuple(dets), served, deadline).encode())
             uavs.append((i, s.x, s.y, s.z, s.heading))
         targets = tuple((j, float(p[0]), float(p[1])) for j, p in enumerate(self.positions))
         out.publish(keys.WORLD_TRUTH, Truth(k, k * sc.period_s, targets, tuple(uavs)).encode())
@@ -116,4 +142,5 @@ class WorldActor(Actor):
             return
         self.positions = self.motion.step(np.asarray(self.positions), k)
         self.k += 1
-        self._try_step(out)  # only UAVs back from a freeze may be in already
+        if self.t0 is None:
+            self._try_step(out)  # lockstep: only UAVs back from a freeze may be in already
