@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import math
 from collections import OrderedDict
-from dataclasses import dataclass
 
 import numpy as np
 import shapely
@@ -36,21 +35,17 @@ DEFAULT_CELL_M = 4.0
 SAMPLE_X, SAMPLE_Y = 0.5 + 0.0137, 0.5 + 0.0291
 
 
-@dataclass(frozen=True)
 class Window:
-    """``mask`` covers rows r0 .. r0 + mask.shape[0] - 1 and columns c0 .. of a grid."""
+    """``mask`` covers rows r0 .. r1 - 1 and columns c0 .. c1 - 1 of a grid. Immutable by use."""
 
-    r0: int
-    c0: int
-    mask: np.ndarray  # bool, (rows, cols)
+    __slots__ = ("r0", "c0", "r1", "c1", "mask")
 
-    @property
-    def r1(self) -> int:
-        return self.r0 + self.mask.shape[0]
+    def __init__(self, r0: int, c0: int, mask: np.ndarray):
+        self.r0, self.c0, self.mask = r0, c0, mask
+        self.r1, self.c1 = r0 + mask.shape[0], c0 + mask.shape[1]
 
-    @property
-    def c1(self) -> int:
-        return self.c0 + self.mask.shape[1]
+    def __repr__(self) -> str:
+        return f"Window(rows {self.r0}..{self.r1}, cols {self.c0}..{self.c1}, {self.count()} cells)"
 
     @property
     def empty(self) -> bool:
@@ -268,6 +263,36 @@ class FovRaster:
             ratio = None if tall else v[:, 2] / (self.z - v[:, 2])
             self.obstacles.append((o, scale, o.footprint.bounds, v[:, :2] * (1 + ratio[:, None]) if ratio is not None else None, ratio))
         self.all_inside = bool(grid.inside.all())
+        # Every shadow point is at least as far from the UAV's ground point as the building
+        # is (it is u + s (f - u), f in the footprint, s >= 1), so only buildings within
+        # the footprint's circumradius of u can shadow it: index them on coarse cells.
+        xmin, ymin, xmax, ymax = grid.x0, grid.y0, grid.x0 + grid.cols * grid.cell, grid.y0 + grid.rows * grid.cell
+        self.idx_cell = 25.0
+        self.idx_x0, self.idx_y0 = xmin - self.radius, ymin - self.radius
+        nx = math.ceil((xmax - xmin + 2 * self.radius) / self.idx_cell)
+        ny = math.ceil((ymax - ymin + 2 * self.radius) / self.idx_cell)
+        half = self.idx_cell * math.sqrt(0.5)
+        self.index: list[list[tuple]] = []
+        for iy in range(ny):
+            for ix in range(nx):
+                cx = self.idx_x0 + (ix + 0.5) * self.idx_cell
+                cy = self.idx_y0 + (iy + 0.5) * self.idx_cell
+                near = []
+                for ob in self.obstacles:
+                    fb = ob[2]
+                    dx = max(fb[0] - cx, 0.0, cx - fb[2])
+                    dy = max(fb[1] - cy, 0.0, cy - fb[3])
+                    if math.hypot(dx, dy) <= self.radius + half + 1e-6:
+                        near.append(ob)
+                self.index.append(near)
+        self.idx_nx, self.idx_ny = nx, ny
+
+    def _near(self, x: float, y: float) -> list[tuple]:
+        ix = math.floor((x - self.idx_x0) / self.idx_cell)
+        iy = math.floor((y - self.idx_y0) / self.idx_cell)
+        if 0 <= ix < self.idx_nx and 0 <= iy < self.idx_ny:
+            return self.index[iy * self.idx_nx + ix]
+        return self.obstacles
 
     def prefill(self, headings) -> int:
         """Compute the footprint masks of these headings for every offset in a cell."""
@@ -328,7 +353,6 @@ class FovRaster:
         rr0, cc0, rr1, cc1 = max(r0, 0), max(c0, 0), min(r1, g.rows), min(c1, g.cols)
         if rr0 >= rr1 or cc0 >= cc1:
             return EMPTY_WINDOW
-        clipped = (rr0, cc0, rr1, cc1) != (r0, c0, r1, c1)
         mask = m[rr0 - r0 : rr1 - r0, cc0 - c0 : cc1 - c0]
         if not self.all_inside:
             mask = mask & g.inside[rr0:rr1, cc0:cc1]
@@ -337,7 +361,7 @@ class FovRaster:
         ylo, yhi = g.y0 + rr0 * s, g.y0 + rr1 * s
         copied = not self.all_inside
         xs, ys = g.xs[cc0:cc1], g.ys[rr0:rr1]
-        for o, scale, fb, base, ratio in self.obstacles:
+        for o, scale, fb, base, ratio in self._near(x, y):
             if math.isinf(scale):
                 sb = (-math.inf, -math.inf, math.inf, math.inf)
             else:
@@ -361,5 +385,4 @@ class FovRaster:
             mask &= ~cut
         if copied:
             mask.flags.writeable = False
-        del clipped
         return Window(rr0, cc0, mask)

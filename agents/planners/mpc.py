@@ -43,6 +43,7 @@ Minimisation technique
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -70,6 +71,22 @@ class Member:
     uav: int
     pose: Pose  # at the planning step k
     seed: tuple[int, ...]  # heading option indices for k+1 .. k+h
+
+
+@dataclass
+class _Step:
+    """What every best response of one planning step shares."""
+
+    zbar: np.ndarray
+    trees: dict[int, dict[tuple[int, ...], tuple[Pose, Window]]]
+    forecasts: list[TargetForecast]
+    n_targets: int
+    paper_term: float
+    pts: np.ndarray  # centres of the blocks holding Zbar
+    owner: np.ndarray  # the member nearest to each block
+    mass: np.ndarray  # Zbar cells in each block
+    reach: dict[int, tuple[int, int, int, int]] = None  # rows and columns any footprint of a member's tree covers
+    explore: dict[int, np.ndarray] = None  # Phi_add (unweighted) at each leaf of a member's tree, product order
 
 
 @dataclass
@@ -173,13 +190,9 @@ class MpcPlanner(Planner):
         """:meth:`plan` with Zbar already on the grid (``ctx.sets.undetected`` unused)."""
         g = self.grid
         team = self._team(ctx)
-        trees = {m.uav: self._tree(m.pose) for m in team}
         targets = [ctx.sets.targets[j] for j in sorted(ctx.sets.targets)]
-        forecasts = [forecast(z, g, self.h, self.reach) for z in targets] if self.criterion == "tracking" else []
-        paper_term = paper_detected([z.area for z in targets], self.mu, self.h)
         counts = g.coarse_count(zbar, BLOCK)
         br, bc = np.nonzero(counts)
-        mass = counts[br, bc].astype(float)
         pts = np.column_stack([g.x0 + (bc + 0.5) * BLOCK * g.cell, g.y0 + (br + 0.5) * BLOCK * g.cell])
         # Each block belongs to the member nearest to it now (explore = "potential").
         if len(pts):
@@ -188,32 +201,102 @@ class MpcPlanner(Planner):
             owner = ids[np.argmin(((pts[:, None, :] - mp[None, :, :]) ** 2).sum(axis=2), axis=1)]
         else:
             owner = np.zeros(0, dtype=int)
-        seq = {m.uav: m.seed for m in team}
-        rounds_done, best_cost = 0, math.nan
-        for _ in range(self.rounds):
-            rounds_done += 1
+        st = _Step(
+            zbar=zbar,
+            trees={m.uav: self._tree(m.pose) for m in team},
+            forecasts=[forecast(z, g, self.h, self.reach) for z in targets] if self.criterion == "tracking" else [],
+            n_targets=len(targets),
+            paper_term=paper_detected([z.area for z in targets], self.mu, self.h),
+            pts=pts, owner=owner, mass=counts[br, bc].astype(float),
+        )
+        st.reach = {}
+        for u, tree in st.trees.items():
+            ws = [w for _, w in tree.values() if not w.empty]
+            st.reach[u] = (min(w.r0 for w in ws), max(w.r1 for w in ws), min(w.c0 for w in ws), max(w.c1 for w in ws)) if ws else (0, 0, 0, 0)
+        leaves = list(itertools.product(range(len(self.options)), repeat=self.h))
+        st.explore = {m.uav: self._explore(m, np.array([[st.trees[m.uav][p][0].x, st.trees[m.uav][p][0].y] for p in leaves]),
+                                           pts, owner, st.mass) for m in team}
+        # Two starts: the plans the members published, improved by one best-response
+        # round, and a sequential pass (each member in id order against those before it
+        # only). The one of lower predicted cost (ties: the published plans) then gets
+        # more rounds, up to ROUNDS in all, until no member changes.
+        others = {m.uav: [o for o in team if o.uav != m.uav] for m in team}
+
+        def one_round(seq: dict) -> bool:
             changed = False
             for m in team:
-                path, cost = self._best_response(m, team, seq, trees, zbar, forecasts, len(targets), paper_term, pts, owner, mass)
+                path = self._best_response(m, others[m.uav], seq, st)[0]
                 if path != seq[m.uav]:
                     seq[m.uav] = path
                     changed = True
-                if m.uav == self.uav:
-                    best_cost = cost
-            if not changed or len(team) == 1:
-                break
+            return changed
+
+        seeded = {m.uav: m.seed for m in team}
+        changed = one_round(seeded)
+        best = (self._joint_cost(team, seeded, st), seeded, 1, False, changed)
+        if len(team) > 1:
+            seq = {m.uav: m.seed for m in team}
+            placed: list[Member] = []
+            for m in team:
+                seq[m.uav] = self._best_response(m, placed, seq, st)[0]
+                placed.append(m)
+            cost = self._joint_cost(team, seq, st)
+            if cost < best[0]:
+                best = (cost, seq, 1, True, True)
+        cost, seq, rounds, sequential, changed = best
+        while changed and rounds < self.rounds and len(team) > 1:
+            rounds += 1
+            changed = one_round(seq)
+            if changed:
+                cost = self._joint_cost(team, seq, st)
+        best = (cost, seq, rounds, sequential)
+        cost, seq, rounds, sequential = best
         own = seq[self.uav]
         plan = rollout(ctx.pose, tuple(self.options[i] for i in own), self.scenario)
         self.last_plan, self.last_step = plan.positions, ctx.step
-        self.last = {"cost": best_cost, "team": [m.uav for m in team], "rounds": rounds_done,
+        self.last = {"cost": cost, "team": [m.uav for m in team], "rounds": rounds, "sequential_start": sequential,
                      "joint": {u: tuple(self.options[i] for i in s) for u, s in seq.items()}}
         return plan
 
-    def _best_response(self, m: Member, team: list[Member], seq: dict, trees: dict, zbar: np.ndarray,
-                       forecasts: list[TargetForecast], n_targets: int, paper_term: float, pts: np.ndarray,
-                       owner: np.ndarray, mass: np.ndarray):
-        others = [o for o in team if o.uav != m.uav]
-        zrem = zbar.copy()
+    def _joint_cost(self, team: list[Member], seq: dict, st: _Step) -> float:
+        """The predicted criterion of a joint choice: eq 19, the detected part, Phi_add."""
+        fovs = [[st.trees[m.uav][seq[m.uav][:kappa]][1] for m in team] for kappa in range(1, self.h + 1)]
+        zrem = st.zbar.copy()
+        for ws in fovs:
+            for w in ws:
+                if not w.empty:
+                    zrem[w.r0 : w.r1, w.c0 : w.c1] &= ~w.mask
+        cost = self.alpha * self.grid.cell_area * int(np.count_nonzero(zrem))
+        if st.forecasts:
+            total = 0.0
+            for fc in st.forecasts:
+                a = fc.area
+                for kappa in range(self.h):
+                    r = fc.grown[kappa]
+                    if fc.cells[kappa] == 0:
+                        a += fc.growth[kappa]
+                        continue
+                    rn = r.mask.copy()
+                    for w in fovs[kappa]:
+                        ov = overlap(r, w)
+                        if ov is not None:
+                            rn[ov[0], ov[1]] &= ~w.mask[ov[2], ov[3]]
+                    covered = 1.0 - int(np.count_nonzero(rn)) / fc.cells[kappa]
+                    a = tracking_step(a, fc.growth[kappa], covered, self.box_area)
+                total += a
+            cost += total / max(1, st.n_targets)
+        else:
+            cost += st.paper_term
+        n = len(self.options)
+        for m in team:
+            index = sum(i * n ** (self.h - 1 - d) for d, i in enumerate(seq[m.uav]))
+            cost += self.w_add * float(st.explore[m.uav][index])
+        return cost
+
+    def _best_response(self, m: Member, others: list[Member], seq: dict, st: _Step) -> tuple[tuple[int, ...], float]:
+        """Member m's best sequence, the others' fixed: exhaustive, depth first."""
+        trees, forecasts = st.trees, st.forecasts
+        zrem = st.zbar.copy()
         other_fovs = [[trees[o.uav][seq[o.uav][:kappa]][1] for o in others] for kappa in range(1, self.h + 1)]
         for ws in other_fovs:
             for w in ws:
@@ -221,9 +304,14 @@ class MpcPlanner(Planner):
                     sl = zrem[w.r0 : w.r1, w.c0 : w.c1]
                     sl &= ~w.mask
         base = int(np.count_nonzero(zrem))
-        # Per target and step: the grown set minus what the others see then.
-        tracks = []
+        # Targets that no footprint of m's tree can reach do not depend on m's choice:
+        # left out (the cost returned is up to that constant). For the others, per step:
+        # the grown set minus what the other members see then.
+        r0, r1, c0, c1 = st.reach[m.uav]
+        tracks, areas0 = [], []
         for fc in forecasts:
+            if not any(w.r0 < r1 and r0 < w.r1 and w.c0 < c1 and c0 < w.c1 for w in fc.grown):
+                continue
             per = []
             for kappa in range(self.h):
                 r = fc.grown[kappa]
@@ -234,9 +322,11 @@ class MpcPlanner(Planner):
                         rn[ov[0], ov[1]] &= ~w.mask[ov[2], ov[3]]
                 per.append((Window(r.r0, r.c0, rn), int(np.count_nonzero(rn)), fc.cells[kappa], fc.growth[kappa]))
             tracks.append(per)
+            areas0.append(fc.area)
+        n_targets, paper_term = st.n_targets, st.paper_term
+        has_targets = bool(forecasts)
         leaves: list[Leaf] = []
         tree = trees[m.uav]
-        areas0 = [fc.area for fc in forecasts]
 
         def walk(path: tuple[int, ...], seen: int, areas: list[float]) -> None:
             kappa = len(path)
@@ -258,13 +348,12 @@ class MpcPlanner(Planner):
                             nxt.append(a + growth)
                             continue
                         hit = 0
-                        if left and not w.empty:
+                        if left and rn.r0 < w.r1 and w.r0 < rn.r1 and rn.c0 < w.c1 and w.c0 < rn.c1:
                             ov = overlap(rn, w)
-                            if ov is not None:
-                                hit = int(np.count_nonzero(rn.mask[ov[0], ov[1]] & w.mask[ov[2], ov[3]]))
+                            hit = int(np.count_nonzero(rn.mask[ov[0], ov[1]] & w.mask[ov[2], ov[3]]))
                         nxt.append(tracking_step(a, growth, 1.0 - (left - hit) / tot, self.box_area))
                 if kappa + 1 == self.h:
-                    det = sum(nxt) / max(1, n_targets) if tracks else paper_term
+                    det = sum(nxt) / max(1, n_targets) if has_targets else paper_term
                     leaves.append(Leaf(child, seen + n_new, det, pose))
                 else:
                     if n_new:
@@ -274,7 +363,7 @@ class MpcPlanner(Planner):
                         sl ^= newly
 
         walk((), 0, areas0)
-        dist = self._explore(m, np.array([[lf.end.x, lf.end.y] for lf in leaves]), pts, owner, mass)
+        dist = st.explore[m.uav]  # in the order of the walk: that of itertools.product
         ca = self.alpha * self.grid.cell_area
         seed = seq[m.uav]
         best = None
