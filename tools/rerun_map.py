@@ -54,6 +54,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections import OrderedDict
 import subprocess
 import sys
 from dataclasses import dataclass, field
@@ -100,6 +101,17 @@ Z_ZBAR, Z_SHADOW, Z_FOOTPRINT, Z_SETS, Z_FOV, Z_TRACK, Z_PLAN, Z_LINK, Z_TRUTH, 
 THIN = rr.Radius.ui_points(1.0)
 LINE = rr.Radius.ui_points(1.5)
 BOLD = rr.Radius.ui_points(2.5)
+
+
+def rgba(colours) -> np.ndarray:
+    """Colours (one RGB tuple or a list of them) packed as Rerun stores them, 0xRRGGBBAA.
+
+    Handing Rerun packed colours skips its per-call conversion; the values stored are the same.
+    """
+    if isinstance(colours, np.ndarray) and colours.dtype == np.uint32:
+        return colours  # packed already
+    c = np.asarray(colours, dtype=np.uint32).reshape(-1, 3)
+    return (c[:, 0] << 24) | (c[:, 1] << 16) | (c[:, 2] << 8) | np.uint32(0xFF)
 
 
 def uav_colour(i: int) -> tuple[int, int, int]:
@@ -211,7 +223,7 @@ def outline(g: BaseGeometry, z: float, colour, radius=LINE, label: str | None = 
     labels = None
     if label is not None:  # one label, on the first ring (the rest stay unlabelled)
         labels = [label] + [""] * (len(rs) - 1)
-    return rr.LineStrips3D([lift(r, z) for r in rs], colors=colour, radii=radius, labels=labels,
+    return rr.LineStrips3D([lift(r, z) for r in rs], colors=rgba(colour), radii=radius, labels=labels,
                            show_labels=label is not None)
 
 
@@ -230,12 +242,36 @@ def link_strips(src, dst, links) -> rr.LineStrips3D:
         strips.append([[*(s + off), Z_LINK], [*(d + off), Z_LINK]])
         colours.append(LINK_COLOURS.get(link.status, (0, 0, 0)))
         labels.append(link.status + (f" {link.age}" if link.age else ""))
-    return rr.LineStrips3D(strips, colors=colours, radii=LINE, labels=labels, show_labels=False)
+    return rr.LineStrips3D(strips, colors=rgba(colours), radii=LINE, labels=labels, show_labels=False)
 
 
 def box_ring(b: tuple[float, float, float, float]) -> np.ndarray:
     x0, y0, x1, y1 = b
     return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1], [x0, y0]], dtype=float)
+
+
+def set_key(g: BaseGeometry) -> bytes:
+    """A key equal for two geometries exactly when they are the same point set written
+    the same way up to ring order and start vertex (their normalized WKB)."""
+    return shapely.to_wkb(shapely.normalize(g))
+
+
+def intersect_sets(sets: list[BaseGeometry], keys: list[bytes] | None = None) -> BaseGeometry:
+    """The intersection of the sets; sets that are the same (same :func:`set_key`) count once.
+
+    With a complete graph the UAVs mostly hold one and the same Zbar, written in
+    different vertex orders; intersecting it with itself is a full overlay (milliseconds
+    for a set of a thousand vertices) that gives the set back.
+    """
+    return _intersection(sets, keys if keys is not None else [set_key(g) for g in sets])[0]
+
+
+def _intersection(sets: list[BaseGeometry], keys: list[bytes]) -> tuple[BaseGeometry, bytes]:
+    distinct = dict(zip(keys, sets))
+    if len(distinct) == 1:
+        return sets[0], keys[0]
+    g = shapely.intersection_all(list(distinct.values()))
+    return g, set_key(g)
 
 
 # --- the mapper ----------------------------------------------------------------------
@@ -247,7 +283,9 @@ class _StepFleet:
     expected: set[int] = field(default_factory=set)  # the UAVs that published a state this step
     got: set[int] = field(default_factory=set)  # the UAVs whose fused sets are in
     zbar: list[BaseGeometry] = field(default_factory=list)
+    zbar_keys: list[bytes] = field(default_factory=list)  # set_key of each zbar
     targets: dict[int, list[BaseGeometry]] = field(default_factory=dict)
+    target_keys: dict[int, list[bytes]] = field(default_factory=dict)
     phi: list[float] = field(default_factory=list)
     area: list[float] = field(default_factory=list)
 
@@ -269,6 +307,7 @@ class RerunMapper:
         n = scenario.uavs.count
         self.pose: dict[int, tuple[float, float, float, float]] = {}  # uav -> x, y, z, heading (latest)
         self.track: dict[int, list[tuple[float, float, float]]] = {i: [] for i in range(n)}
+        self._track_xyz: dict[int, np.ndarray] = {}  # the track as an array, grown by doubling
         self.links_shown: dict[int, set[int]] = {i: set() for i in range(n)}
         self.had_detections: set[int] = set()
         self.pending: dict[int, _StepFleet] = {}  # steps whose fleet entities are not written yet
@@ -277,6 +316,9 @@ class RerunMapper:
         self.messages = 0
         self.fleet_targets_shown: set[int] = set()
         self._static_done = False
+        # Archetypes of the sets drawn lately, by set key and style: the UAVs of a
+        # complete graph mostly hold the same sets, and a triangulation costs milliseconds.
+        self._drawn: OrderedDict[tuple, object] = OrderedDict()
         self.viewer: subprocess.Popen | None = None  # a native viewer started by open_recording(spawn=True)
 
     # -- time --
@@ -290,6 +332,28 @@ class RerunMapper:
             self.rec.log(path, *items)
         else:
             self.rec.log(path, rr.Clear(recursive=False))
+
+    # -- sets drawn, cached --
+    DRAWN_CACHE = 64  # archetypes kept: a few steps' worth of sets of a dozen UAVs
+
+    def _cached(self, key: tuple, make):
+        try:
+            v = self._drawn[key]
+        except KeyError:
+            v = self._drawn[key] = make()
+            if len(self._drawn) > self.DRAWN_CACHE:
+                self._drawn.popitem(last=False)
+            return v
+        self._drawn.move_to_end(key)
+        return v
+
+    def _set_mesh(self, g: BaseGeometry, key: bytes, z: float, colour) -> rr.Mesh3D | None:
+        """``flat_mesh(g, z, colour)``, once per set and style while it stays in the cache."""
+        return self._cached(("mesh", key, z, colour), lambda: flat_mesh(g, z, colour))
+
+    def _set_outline(self, g: BaseGeometry, key: bytes, z: float, colour, radius, label: str | None = None):
+        """``outline(g, z, colour, radius, label)``, cached as :meth:`_set_mesh`."""
+        return self._cached(("outline", key, z, colour, float(radius), label), lambda: outline(g, z, colour, radius, label))
 
     # -- static --
     def static(self) -> None:
@@ -401,20 +465,31 @@ class RerunMapper:
         tr = self.track.setdefault(i, [])
         if not tr or tr[-1] != (m.x, m.y, m.z):
             tr.append((m.x, m.y, m.z))
-        col = uav_colour(i)
+            buf = self._track_xyz.get(i)
+            if buf is None or len(buf) < len(tr):
+                grown = np.empty((max(64, 2 * len(tr)), 3))
+                grown[: len(tr) - 1] = buf[: len(tr) - 1] if buf is not None else np.asarray(tr[:-1]).reshape(-1, 3)
+                self._track_xyz[i] = buf = grown
+            buf[len(tr) - 1] = tr[-1]
+        col = rgba(uav_colour(i))
         p = f"uav/{i}"
         self.rec.log(f"{p}/marker", rr.Points3D([[m.x, m.y, Z_MARKER]], colors=col, radii=rr.Radius.ui_points(6.0),
                                                 labels=f"UAV {i}", show_labels=True))
         self.rec.log(f"{p}/heading", rr.Arrows3D(origins=[[m.x, m.y, Z_MARKER]],
                                                  vectors=[[25 * math.cos(m.heading), 25 * math.sin(m.heading), 0.0]],
                                                  colors=col, radii=LINE))
-        t = np.asarray(tr)
-        self._log(f"{p}/trajectory", rr.LineStrips3D([lift(t[:, :2], Z_TRACK)], colors=col, radii=LINE) if len(t) > 1 else None)
+        t = self._track_xyz[i][: len(tr)]
+        if len(t) > 1:
+            ground = t.copy()
+            ground[:, 2] = Z_TRACK
+            self.rec.log(f"{p}/trajectory", rr.LineStrips3D(ground[None], colors=col, radii=LINE))
+        else:
+            self._log(f"{p}/trajectory")
         fp = self.sensor.footprint(m.x, m.y, m.z, m.heading)
         self._log(f"{p}/footprint", outline(fp, Z_FOOTPRINT, col, THIN))
         self.rec.log(f"{p}/air/body", rr.Points3D([[m.x, m.y, m.z]], colors=col, radii=rr.Radius.ui_points(6.0),
                                                   labels=f"UAV {i}", show_labels=True))
-        self._log(f"{p}/air/trajectory", rr.LineStrips3D([t], colors=col, radii=LINE) if len(t) > 1 else None)
+        self._log(f"{p}/air/trajectory", rr.LineStrips3D(t[None], colors=col, radii=LINE) if len(t) > 1 else None)
         if not fp.is_empty:
             corners = np.asarray(fp.exterior.coords)[:4]
             self.rec.log(f"{p}/air/pyramid", rr.LineStrips3D([[[m.x, m.y, m.z], [cx, cy, 0.0]] for cx, cy in corners],
@@ -429,23 +504,27 @@ class RerunMapper:
             return
         self.had_detections.add(m.uav)
         self.rec.log(p, rr.LineStrips3D([lift(box_ring(d.box), Z_SETS) for d in m.detections],
-                                        colors=[target_colour(d.target) for d in m.detections], radii=THIN,
+                                        colors=rgba([target_colour(d.target) for d in m.detections]), radii=THIN,
                                         labels=[f"y{d.target}" for d in m.detections], show_labels=False))
 
     def _truth(self, m: Truth) -> None:
         if not m.targets:
             return
         pts = [[x, y, Z_TRUTH] for _, x, y in m.targets]
-        self.rec.log("truth/targets", rr.Points3D(pts, colors=TRUTH, radii=rr.Radius.ui_points(4.0),
+        self.rec.log("truth/targets", rr.Points3D(pts, colors=rgba(TRUTH), radii=rr.Radius.ui_points(4.0),
                                                   labels=[f"t{j}" for j, _, _ in m.targets], show_labels=True))
 
     def _fused(self, m: Fused) -> None:
         i = m.uav
         p = f"uav/{i}"
-        col = uav_colour(i)
-        self._log(f"{p}/zbar", flat_mesh(m.undetected, Z_ZBAR, ZBAR), outline(m.undetected, Z_ZBAR + 0.2, ZBAR_EDGE, THIN))
+        col = rgba(uav_colour(i))
+        zk = set_key(m.undetected)
+        self._log(f"{p}/zbar", self._set_mesh(m.undetected, zk, Z_ZBAR, ZBAR),
+                  self._set_outline(m.undetected, zk, Z_ZBAR + 0.2, ZBAR_EDGE, THIN))
+        tkeys: dict[int, bytes] = {}
         for j, z in sorted(m.targets.items()):
-            self._log(f"{p}/targets/{j}", outline(z, Z_SETS, target_colour(j), LINE, label=f"Z{j}"))
+            tkeys[j] = tk = set_key(z)
+            self._log(f"{p}/targets/{j}", self._set_outline(z, tk, Z_SETS, target_colour(j), LINE, label=f"Z{j}"))
         self._log(f"{p}/fov", outline(m.fov, Z_FOV, col, LINE))
         pose = self.pose.get(i)
         if pose is not None:
@@ -475,8 +554,10 @@ class RerunMapper:
             if i not in f.got:
                 f.got.add(i)
                 f.zbar.append(m.undetected)
+                f.zbar_keys.append(zk)
                 for j, z in m.targets.items():
                     f.targets.setdefault(j, []).append(z)
+                    f.target_keys.setdefault(j, []).append(tkeys[j])
                 f.phi.append(m.phi)
                 f.area.append(m.undetected.area)
             if f.expected and f.got >= f.expected:
@@ -493,10 +574,10 @@ class RerunMapper:
         if not f.phi:
             return
         self._at(k)
-        zbar = shapely.intersection_all(f.zbar) if len(f.zbar) > 1 else f.zbar[0]
-        self._log("fleet/zbar", flat_mesh(zbar, Z_ZBAR, ZBAR), outline(zbar, Z_ZBAR + 0.2, ZBAR_EDGE, THIN))
+        zbar, zk = _intersection(f.zbar, f.zbar_keys)
+        self._log("fleet/zbar", self._set_mesh(zbar, zk, Z_ZBAR, ZBAR), self._set_outline(zbar, zk, Z_ZBAR + 0.2, ZBAR_EDGE, THIN))
         for j, zs in sorted(f.targets.items()):
-            z = shapely.intersection_all(zs) if len(zs) > 1 else zs[0]
+            z, _ = _intersection(zs, f.target_keys[j])
             self._log(f"fleet/targets/{j}", outline(z, Z_SETS, target_colour(j), BOLD, label=f"Z{j}"))
             self.fleet_targets_shown.add(j)
         for j in self.fleet_targets_shown - set(f.targets):
