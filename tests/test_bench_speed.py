@@ -1,0 +1,47 @@
+"""``setfleet bench speed --quick``: the table is made, every section is there, the audit is clean.
+
+Figures are never asserted: the machine is shared and timings are noise here.
+"""
+
+from __future__ import annotations
+
+import re
+
+from helpers import run
+
+SECTIONS = (
+    "## Realtime factor and start-up (processes over Zenoh)",
+    "### CPU ms per step by process while stepping",
+    "## Phases per UAV step",
+    "## Bytes",
+    "## Set vertex counts over time",
+    "## Scaling",
+    "## Audit",
+    "## Targets",
+)
+
+
+def test_bench_speed_quick_makes_the_table_and_audits_clean(tmp_path):
+    out = tmp_path / "bench"
+    r = run(["bench", "speed", "--quick", "--out", str(out), "--no-progress"], timeout=300)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    md = (out / "speed.md").read_text(encoding="utf-8")
+    assert md.strip() == r.stdout.strip()
+    for s in SECTIONS:
+        assert s in md, s
+    # every phase of a UAV step, the world's step and every message kind are reported
+    for phase in ("decode", "correct", "encode", "wait", "fuse", "plan", "encode_fused", "predict", "world step"):
+        assert re.search(rf"\| paper-static \| {phase}\b", md), phase
+    for kind in ("state", "detections", "estimate", "fused", "truth"):
+        assert re.search(rf"\| paper-moving \| {kind} \| \d+ \|", md), kind
+    # the scaling table has the quick fleets, each with a realtime factor and memory
+    for n in (3, 6):
+        row = re.search(rf"^\| {n} \| .*$", md, re.M)
+        assert row, n
+        cells = [c.strip() for c in row.group(0).strip("|").split("|")]
+        assert cells[5] != "-" and cells[6] != "-", cells  # RTF processes, in-process
+        assert cells[11] != "-", cells  # RSS per UAV
+    assert "Containment violations in all runs: 0" in md
+    assert not re.search(r"\| (processes|inprocess) \| \d+ \| \d+ \| [1-9]", md), "a run with violations"
+    assert (out / "scaling.png").stat().st_size > 1000
+    assert (out / "runs" / "paper-static-proc-1" / "log.mcap").is_file()
