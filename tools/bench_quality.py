@@ -281,9 +281,12 @@ def targets_text(rows: list[dict], speed: list[dict]) -> str:
         out.append(f"static: mpc Zbar<=1% at {z if z is not None else 'never'} vs 1.25 x bound = {lim:.1f}: {'met' if ok else 'NOT met'}")
         if lm:
             zl = lm["zbar_1pct"]
-            ok2 = z is not None and (zl is None or z <= zl)
-            out.append(f"static: mpc {z if z is not None else 'never'} vs lawnmower {zl if zl is not None else 'never'}: "
-                       f"{'no later' if ok2 else 'LATER'}")
+            if z is None and zl is None:
+                verdict = "neither reached it"
+            else:
+                verdict = "no later" if z is not None and (zl is None or z <= zl) else "LATER"
+            out.append(f"static: mpc Zbar<=1% at {z if z is not None else 'never'} vs lawnmower "
+                       f"{zl if zl is not None else 'never'}: {verdict}")
     for name in ("paper-moving", "paper-moving-4"):
         m, lm = by.get((name, "mpc")), by.get((name, "lawnmower"))
         if m and lm:
@@ -416,6 +419,11 @@ def main(args) -> int:
             return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    # Import what the runs use before any worker starts: forked workers share it.
+    import agents.planners.mpc  # noqa: F401
+    import tools.audit  # noqa: F401
+    import tools.inprocess  # noqa: F401
+
     tasks = [(name, planner, seed, steps, static_steps, args.keep_positions, planner == "mpc" and seed == 1)
              for name in scen for planner in plan for seed in range(1, seeds + 1)]
     results: list[RunResult] = []

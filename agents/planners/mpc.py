@@ -15,30 +15,50 @@ Prediction (eqs 19-21), see :mod:`agents.criterion`
     prediction path compares candidates, it guarantees nothing, while the estimator
     stays exact and outer.
 
-Exploration term (section 4.2)
-    :math:`\Phi_{add} = w \sum_{\ell \in \bar N_i} d_{max}(x^{U,P}_{\ell,k+h}, \bar Z_i)`,
-    the largest distance from a UAV's position to a point of Zbar. The paper writes it
-    with the current positions, which no input changes; it is evaluated here at the
-    predicted positions at the end of the horizon, which is what makes it pull. Zbar is
-    taken on blocks of ``BLOCK`` x ``BLOCK`` cells (a block counts when any of its cells
-    is in Zbar), so that slivers the estimator leaves along FoV edges do not matter.
-    The weight is :math:`w = \mathrm{EXPLORE\_WEIGHT} \cdot \alpha \cdot \mathrm{swath}`:
-    coming one metre nearer is worth that fraction of a one-metre-long strip of newly
-    seen Zbar, so the term breaks ties and pulls a UAV out of an explored region
-    (where every candidate sees nothing new) without overriding real coverage.
+Exploration term (section 4.2), ``EXPLORE``
+    The paper adds :math:`\Phi_{add} = \sum_{\ell} d_{max}(x^U_\ell, \bar Z_\ell)`, the
+    largest distance from each UAV to a point of Zbar, to pull trajectories out of
+    local minima. Written with the current positions no input changes it; here every
+    variant is evaluated at each member's predicted position at the end of the
+    horizon, on Zbar taken by blocks of ``BLOCK`` x ``BLOCK`` cells (a block counts
+    with its number of Zbar cells, so slivers the estimator leaves along FoV edges do
+    not matter), and weighted by :math:`w = \mathrm{EXPLORE\_WEIGHT} \cdot \alpha
+    \cdot \mathrm{swath}` (m^2 per m: coming one metre nearer is worth that fraction of
+    a one-metre strip of newly seen Zbar, so the term decides where eq 19 sees nothing
+    new and does not override real coverage). Three variants:
+
+    - ``"dmax"``: the paper's term. Measured on paper-static it stalls: the farthest
+      point of Zbar is nearest from the centre of the smallest circle around Zbar, and
+      once Zbar is split into far-apart pieces every UAV circles between them (Zbar
+      never reached 1 % of its initial area in 150 steps, from any of 8 starts);
+    - ``"nearest"``: the distance to the nearest Zbar block;
+    - ``"potential"`` (the default): minus an attraction to the undetected area in the
+      member's own Voronoi cell (the blocks nearer to it than to any other member,
+      at step k), :math:`-\sum_b n_b\,\phi_{cell}\,e^{-d(x_\ell, b)/L}/L` with
+      :math:`L` = ``POTENTIAL_LENGTH_M``. It pulls each UAV to the nearby mass of
+      Zbar it is best placed to take, so the fleet splits the work; of the variants
+      tried (on a raster-only proxy of paper-static, 8 starts) it reaches 1 % first.
 
 Minimisation technique
-    Best-response (block coordinate descent) rounds over the team, in the order of UAV
-    ids so that UAVs with the same information reach the same joint choice: each
-    member's inputs are optimised by exhaustive search over its ``headings ** h``
-    sequences (a depth-first walk of its tree of poses, clearing and restoring the
-    cells each node sees) with the other members' inputs fixed; rounds repeat until no
-    member changes or ``ROUNDS`` rounds. Members start from the plan they published
-    (``Neighbour.plan``; this UAV from its own last plan, which is what its neighbours
-    received), snapped to the nearest heading option; a member whose plan is unknown
-    or exhausted flies straight. Ties go to the current sequence, then to the
-    smallest turns. Neighbours last heard of more than ``STALE_STEPS`` ago are left
-    out of the team.
+    Each member's inputs are optimised by exhaustive search over its ``headings ** h``
+    sequences, the other members' inputs fixed (a best response: a depth-first walk of
+    its tree of poses, clearing and restoring the cells each node sees). The joint
+    choice comes from two starts: (a) every member's published plan
+    (``Neighbour.plan``; this UAV's own last plan, which is what its neighbours
+    received), snapped to the nearest heading option, a member whose plan is unknown or
+    exhausted flying straight, improved by one best-response round over the team; and
+    (b) a sequential pass, each member in id order against the members before it only.
+    The start of lower predicted joint cost gets more rounds, up to ``ROUNDS`` in all,
+    until no member changes. Members go in the order of UAV ids, so UAVs with the same
+    information reach the same joint choice. Ties go to the current sequence, then to
+    the smallest turns. Neighbours last heard of more than ``STALE_STEPS`` ago are
+    left out of the team. A best response is a local search: (b) is there because (a)
+    alone can stop at a joint choice worse than two independent ones.
+
+Cost
+    ``headings ** h`` footprints per member and step (cached by pose; the footprint
+    masks of the headings the fleet can have are computed at construction), then at
+    most 3 x (team size) best responses of ``headings ** h`` leaves each.
 """
 
 from __future__ import annotations
