@@ -33,6 +33,7 @@ log = logging.getLogger(__name__)
 # much once in a long while; below the cap, sets are exact).
 MAX_SET_VERTICES = 1500
 SIMPLIFY_TOL_M = 0.25
+WORLD_GONE_S = 3.0  # the world's token gone this long: the run is over for this UAV
 
 
 class UavActor(Actor):
@@ -66,6 +67,8 @@ class UavActor(Actor):
         self.plan: tuple[tuple[float, float], ...] = ()
         self.fov = None
         self.resyncs = 0
+        self.resync_lead = 2  # steps ahead of the fleet to rejoin at; doubles on a miss
+        self.world_gone_since: float | None = None
         self.skipped = 0  # realtime: steps the world did not serve in time
         # Faults of [faults] that concern this UAV. At a kill it halts after its fused
         # sets of the step before; at a freeze it pauses once its state is out. Either
@@ -125,6 +128,10 @@ class UavActor(Actor):
         return self.clock() + self.links.latency_s(msg.uav, self.uav, msg.step)
 
     def on_tick(self, now_s: float, out: Outbox) -> None:
+        if self.world_gone_since is not None and now_s - self.world_gone_since > WORLD_GONE_S and not self.paused:
+            log.warning("%s: the world is gone at step %d; stopping", self.name, self.k)
+            self.phase = "done"
+            return
         if not self.realtime or self.paused or self.deadline is None:
             return
         if self.phase == "neighbours":
@@ -150,6 +157,11 @@ class UavActor(Actor):
             self.on_message(key, payload, out)
 
     def on_peer(self, name: str, alive: bool, out: Outbox) -> None:
+        if name == "world":
+            # No world, no detections: nothing more to do, once it is gone for good (a
+            # link can drop and come back, after a freeze).
+            self.world_gone_since = None if alive else (self.clock() if self.clock else None)
+            return
         if not name.startswith("uav/"):
             return
         j = int(name.split("/")[1])
@@ -188,7 +200,8 @@ class UavActor(Actor):
             elif msg.step > self.k + 1:
                 # A served neighbour is never more than one step ahead: this UAV was left
                 # behind (frozen, or its state came too late). Catch up instead of waiting.
-                self._resync(msg.step + 2, out)
+                self._resync(msg.step + self.resync_lead, out)
+                self.resync_lead = min(2 * self.resync_lead, 32)  # the world runs on meanwhile
                 if msg.step >= self.k - self.scenario.faults.delay_steps:
                     self.inbox[msg.step][msg.uav] = (msg, at)
             elif msg.step in self.inbox and msg.uav in self.inbox[msg.step]:
@@ -217,6 +230,7 @@ class UavActor(Actor):
         self.waiting_for = set(msg.served) & set(self.neighbours) if msg.served else set(self.neighbours)
         if msg.deadline is not None:
             self.deadline = msg.deadline
+        self.resync_lead = 2
         with self._timed("correct"):
             self.local = E.correct(self.sets, self.fov, boxes, self.free)
         with self._timed("encode"):

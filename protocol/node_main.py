@@ -76,4 +76,6 @@ def main(prog: str, make_actor: Callable[[Scenario, argparse.Namespace], Actor],
                 **getattr(actor, "stats", lambda: {})(),
             }
             Path(args.stats).write_text(json.dumps(stats), encoding="utf-8")
-    return 0 if actor.done else 3
+    if actor.done or getattr(actor, "until_stopped", False):
+        return 0
+    return 130  # stopped by a signal before the end of the run

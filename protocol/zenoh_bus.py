@@ -153,7 +153,21 @@ class ZenohBus:
         deadline = time.monotonic() + self.startup_timeout_s
         started = False
         held: list = []
+        # After a freeze (SIGCONT) the peers have closed our links: hold the actor until
+        # the world has been seen gone and back, and the recorder is there, or what it
+        # sends is lost.
+        resume_by: float | None = None
+        dropped = False
         while not self.stop.is_set():
+            if resume_by is not None and (
+                (dropped and {"world", "recorder"} <= self.alive) or time.monotonic() > resume_by
+            ):
+                log.warning("%s: resuming %.2f s after SIGCONT (links %s)", self.actor.name,
+                            time.monotonic() - resumed_at, "back" if dropped else "never dropped")
+                resume_by = None
+                self.actor.resume(self)
+                for name in sorted(set(self.actor.required_peers()) - self.alive):
+                    self.actor.on_peer(name, False, self)
             if not started and (required <= self.alive or time.monotonic() > deadline):
                 if not required <= self.alive:
                     log.warning("%s: starting without %s", self.actor.name, sorted(required - self.alive))
@@ -178,7 +192,8 @@ class ZenohBus:
                 self.actor.on_tick(time.time(), self)
             if item[0] == "resume":
                 if started and hasattr(self.actor, "resume"):
-                    self.actor.resume(self)
+                    resume_by, dropped = time.monotonic() + 2 * LEASE_MS / 1000, False
+                    resumed_at = time.monotonic()
                 continue
             if item[0] == "peer":
                 name = keys.relative(self.run_id, item[1])
@@ -189,6 +204,7 @@ class ZenohBus:
                     self.alive.add(name)
                 else:
                     self.alive.discard(name)
+                    dropped = dropped or (resume_by is not None and name == "world")
                 if started:
                     self.actor.on_peer(name, item[2], self)
                 continue
@@ -196,6 +212,18 @@ class ZenohBus:
                 self._dispatch(item)
             else:
                 held.append(item)
+        if started:
+            self._drain()
+
+    def _drain(self) -> None:
+        """Told to stop: what has already arrived is still handled (the recorder logs it)."""
+        while True:
+            try:
+                item = self.inbox.get_nowait()
+            except queue.Empty:
+                return
+            if item[0] == "msg":
+                self._dispatch(item)
 
     def _dispatch(self, item) -> None:
         _, full, payload, att = item

@@ -23,8 +23,12 @@ WORLD_GONE_GRACE_S = 5.0
 class RecorderActor(Actor):
     name = "recorder"
 
-    def __init__(self, scenario: Scenario, run_id: str, out: IO[bytes], on_message: Callable[[str, Message], None] | None = None):
+    def __init__(self, scenario: Scenario, run_id: str, out: IO[bytes], on_message: Callable[[str, Message], None] | None = None,
+                 until_stopped: bool = False):
         super().__init__()
+        # Under the supervisor the recorder runs until it is told to stop: a UAV back from
+        # a freeze may still publish after the others are done, and it knows who runs.
+        self.until_stopped = until_stopped
         self.scenario = scenario
         self.out = out
         self.log = LogWriter(out, run_id, scenario.to_toml())
@@ -48,6 +52,8 @@ class RecorderActor(Actor):
 
     @property
     def done(self) -> bool:
+        if self.until_stopped:
+            return False
         return self.timed_out or (self.truth_done and all(i in self.last_fused for i in self.live))
 
     def on_tick(self, now_s: float, out: Outbox) -> None:
@@ -59,12 +65,14 @@ class RecorderActor(Actor):
             self.timed_out = True
 
     def on_peer(self, name: str, alive: bool, out: Outbox) -> None:
-        if alive:
-            return
         if name == "world":
-            self.world_gone = True
+            self.world_gone = not alive
         elif name.startswith("uav/"):
-            self.live.discard(int(name.split("/")[1]))
+            uav = int(name.split("/")[1])
+            if alive:
+                self.live.add(uav)  # back from a freeze: its last sets are still to come
+            else:
+                self.live.discard(uav)
 
     def on_message(self, key: str, payload: bytes, out: Outbox) -> None:
         try:
@@ -110,6 +118,8 @@ def _flags(ap) -> None:
     ap.add_argument("--no-rrd", action="store_true", help="do not write recording.rrd")
     ap.add_argument("--spawn", action="store_true", help="also stream to a native Rerun viewer")
     ap.add_argument("--rerun-connect", metavar="URL", help="also stream to the Rerun viewer at this gRPC URL")
+    ap.add_argument("--until-stopped", action="store_true",
+                    help="record until SIGINT/SIGTERM instead of stopping after the last step (the supervisor's way)")
 
 
 def _make(scenario: Scenario, args) -> RecorderActor:
@@ -124,7 +134,7 @@ def _make(scenario: Scenario, args) -> RecorderActor:
         mapper = open_recording(scenario, rrd=None if args.no_rrd else out / "recording.rrd",
                                 recording_id=args.run_id, spawn=args.spawn, connect=args.rerun_connect)
     actor = RecorderActor(scenario, args.run_id, open(out / "log.mcap", "wb"),
-                          on_message=mapper.on_message if mapper else None)
+                          on_message=mapper.on_message if mapper else None, until_stopped=args.until_stopped)
     actor.mapper = mapper
     return actor
 

@@ -33,8 +33,8 @@ from tools.progress import StepBar
 from world.scenario import Scenario
 
 STALL_TIMEOUT_S = 30.0
+KILL_GRACE_S = 0.2  # between a UAV halting (or pausing) and its SIGKILL (or SIGSTOP)
 _STEP = re.compile(rb'^\{"step":(\d{1,9}),')  # our encoders put the step first
-RECORDER_GRACE_S = 15.0
 ESCALATION_S = (3.0, 2.0)  # after SIGINT, after SIGTERM
 
 
@@ -106,7 +106,8 @@ def plan_processes(sc: Scenario, out: Path, run_id: str, args) -> tuple[list[Pro
     procs = [Proc("world", [py, "-m", "world", *common("world", hub_listen, user_connect)], True)]
     rerun = (["--spawn"] if getattr(args, "spawn", False) else []) + (
         ["--rerun-connect", args.rerun_connect] if getattr(args, "rerun_connect", None) else [])
-    procs.append(Proc("recorder", [py, "-m", "tools.recorder", "--out", str(out), *rerun, *common("recorder", [], connect)], True))
+    procs.append(Proc("recorder", [py, "-m", "tools.recorder", "--out", str(out), "--until-stopped", *rerun,
+                                   *common("recorder", [], connect)], True))
     for i in range(sc.uavs.count):
         procs.append(Proc(f"uav/{i}", [py, "-m", "agents", "--uav", str(i), *common(f"uav/{i}", [], connect)], False))
     return procs, ZenohOptions([], connect, config, mode)
@@ -144,13 +145,8 @@ def run_processes(sc: Scenario, out: Path, run_id: str, args) -> ProcessesResult
 
     finally:
         _shutdown(procs)
-    # The stepping: from the first fused sets to the last, plus the first step itself.
-    first_step_at, last_step_at = progress.first_at, progress.last_at
-    if first_step_at is not None and last_step_at is not None and last_step_at > first_step_at:
-        wall = (last_step_at - first_step_at) * progress.steps / max(1, progress.steps - 1)
-    else:
-        wall = time.perf_counter() - t0
-    result = _collect(out, procs, wall, (first_step_at - t0) if first_step_at else None)
+    wall = progress.wall_s(progress.last_step + 1) or (time.perf_counter() - t0)
+    result = _collect(out, procs, wall, (progress.first_at - t0) if progress.first_at else None)
     if interrupted:
         raise KeyboardInterrupt
     if error:
@@ -160,9 +156,24 @@ def run_processes(sc: Scenario, out: Path, run_id: str, args) -> ProcessesResult
 
 @dataclass
 class Progress:
-    first_at: float | None = None  # perf_counter of the first fused message
+    """When the fleet's states went by: the stepping's wall time, for the realtime factor."""
+
+    first_at: float | None = None  # perf_counter of the first state seen
     last_at: float | None = None
-    steps: int = 0  # fused steps seen from the slowest live UAV
+    first_step: int = 0
+    last_step: int = 0
+
+    def note(self, k: int, now: float) -> None:
+        if self.first_at is None:
+            self.first_at, self.first_step = now, k
+        if k >= self.last_step:
+            self.last_at, self.last_step = now, k
+
+    def wall_s(self, steps: int) -> float | None:
+        """Seconds per step over what was seen, times the steps of the run."""
+        if self.first_at is None or self.last_step <= self.first_step:
+            return None
+        return (self.last_at - self.first_at) / (self.last_step - self.first_step) * steps
 
 
 def _supervise(sc: Scenario, run_id: str, procs: list[Proc], own: ZenohOptions, quiet: bool, progress: Progress) -> str | None:
@@ -176,11 +187,17 @@ def _supervise(sc: Scenario, run_id: str, procs: list[Proc], own: ZenohOptions, 
         if at == 0:
             _kill(by_name[f"uav/{uav}"])
     last_progress = time.monotonic()
+    kill_due: dict[int, float] = {}  # uav -> when to SIGKILL it (it has halted)
+    stop_due: dict[int, float] = {}  # uav -> when to SIGSTOP it (it has paused)
     # Our own session opens only now, after every child is spawned.
     with zenoh.open(session_config(own)) as session, StepBar(sc.steps, enabled=not quiet) as bar:
-        sub = session.declare_subscriber(
-            keys.full(run_id, "uav/*/*"), lambda s: q.put((str(s.key_expr), bytes(s.payload.to_bytes()[:48])))
-        )
+        # States are small and say where each UAV is; a kill needs to see the fused
+        # sets of the step before, so only those UAVs' fused keys are taken too.
+        def enqueue(sample) -> None:
+            q.put((str(sample.key_expr), bytes(sample.payload.to_bytes()[:48])))
+
+        subs = [session.declare_subscriber(keys.full(run_id, "uav/*/state"), enqueue)]
+        subs += [session.declare_subscriber(keys.full(run_id, keys.fused(u)), enqueue) for u in kills]
         token = session.liveliness().declare_token(keys.full(run_id, keys.alive("supervisor")))
         while True:
             try:
@@ -194,48 +211,51 @@ def _supervise(sc: Scenario, run_id: str, procs: list[Proc], own: ZenohOptions, 
                 kind, uav = None, None
             m = _STEP.match(head)
             k = int(m.group(1)) if m else None
-            if k is None:
+            if k is None or uav is None or not 0 <= uav < sc.uavs.count:
                 kind = None  # not ours to judge; the receivers reject it
-            if kind == "fused":
+            if kind == "fused" and kills.get(uav) == k + 1:
+                # The UAV has halted; its last sets may still be on their way to the
+                # others, so the kill lands a moment later.
+                kill_due[uav] = time.monotonic() + KILL_GRACE_S
+            elif kind == "state":
                 steps_seen[uav] = max(steps_seen.get(uav, -1), k)
-                now = time.perf_counter()
-                progress.first_at = progress.first_at or now
-                progress.last_at = now
-                progress.steps = max(progress.steps, k + 1)
+                progress.note(k, time.perf_counter())
                 last_progress = time.monotonic()
-                bar.update(min(steps_seen.values()))
-                if kills.get(uav) == k + 1:
-                    _kill(by_name[f"uav/{uav}"])
+                bar.update(max(steps_seen.values()) - 1)
+                # A freeze lands once the UAV's state for the step is out (it has paused
+                # itself there), so that nothing it published is lost in a stopped queue.
+                f = freezes.get(uav)
+                p = by_name[f"uav/{uav}"]
+                if f is not None and k == f.at_step and not p.stopped and uav not in thawed and uav not in stop_due:
+                    stop_due[uav] = time.monotonic() + KILL_GRACE_S
                 for j, f in freezes.items():
                     p = by_name[f"uav/{j}"]
-                    if p.stopped and max(steps_seen.values()) + 1 >= f.at_step + f.steps:
+                    if p.stopped and max(steps_seen.values()) >= f.at_step + f.steps:
                         _signal(p, signal.SIGCONT)
                         p.stopped = False
                         thawed.add(j)
-            elif kind == "state":
-                # A freeze lands once the UAV's state for the step is out, so that
-                # nothing it published is lost in its stopped send queue.
-                f = freezes.get(uav)
-                p = by_name[f"uav/{uav}"]
-                if f is not None and k == f.at_step and not p.stopped and uav not in thawed:
-                    _signal(p, signal.SIGSTOP)
-                    p.stopped = True
+            for uav, due in list(kill_due.items()):
+                if time.monotonic() >= due:
+                    _kill(by_name[f"uav/{uav}"])
+                    del kill_due[uav]
+            for uav, due in list(stop_due.items()):
+                if time.monotonic() >= due:
+                    _signal(by_name[f"uav/{uav}"], signal.SIGSTOP)
+                    by_name[f"uav/{uav}"].stopped = True
+                    del stop_due[uav]
             for p in procs:
                 rc = p.popen.poll()
                 if rc is not None and p.required and rc != 0:
                     return f"{p.name} exited with status {rc} before the run ended; see {p.log_path}"
             fleet_done = all(p.popen.poll() is not None for p in procs if p.name != "recorder")
             if fleet_done:
-                rec = by_name["recorder"]
-                try:
-                    rec.popen.wait(timeout=RECORDER_GRACE_S)
-                except subprocess.TimeoutExpired:
-                    pass
+                # Everyone who publishes is gone (and lingered to flush): the recorder
+                # is stopped by _shutdown, in order, with what is in its queue.
                 bar.update(sc.steps - 1)
                 return None
             if time.monotonic() - last_progress > STALL_TIMEOUT_S and not any(p.stopped for p in procs):
                 seen = ", ".join(f"uav {u} at {k}" for u, k in sorted(steps_seen.items())) or "nothing"
-                return f"no progress for {STALL_TIMEOUT_S:.0f} s (fused sets seen: {seen}); see the logs in {procs[0].log_path.parent}"
+                return f"no progress for {STALL_TIMEOUT_S:.0f} s (states seen: {seen}); see the logs in {procs[0].log_path.parent}"
 
 
 def _signal(p: Proc, sig: int) -> None:

@@ -5,7 +5,7 @@ k-1 that is still alive, computes each one's visible FoV and detections, publish
 ``uav/<i>/detections`` (with the list of UAVs served at k) and ``world/truth``, then
 moves the targets to k+1. A UAV that comes back from a freeze is not waited for: it is
 served again from the first step whose state it sends in time (it may send the state of
-the next step early; that one is kept).
+a later step early, up to MAX_EARLY steps ahead: that one is kept for its step).
 
 In realtime mode the barrier holds for step 0 only: from then on step k happens at
 t0 + k x wall period, with whatever states are in, and each UAV is given a deadline
@@ -28,6 +28,7 @@ from world.targets import TargetMotion, detect, noise
 
 # In realtime mode a UAV must fuse step k by t0 + (k + this) x wall period.
 DEADLINE_FRACTION = 0.75
+MAX_EARLY = 64  # how far ahead a catching-up UAV may announce the step it rejoins at
 
 
 class WorldActor(Actor):
@@ -45,7 +46,7 @@ class WorldActor(Actor):
         self.alive = set(range(scenario.uavs.count))
         self.expected = set(self.alive)  # served at k-1 and alive: waited for at k
         self.states: dict[int, State] = {}
-        self.early: dict[int, State] = {}  # states for k+1
+        self.early: dict[int, dict[int, State]] = {}  # step > k -> uav -> state
         self.finished = False
         self.step_times: list[float] = []  # seconds per step: measurement only
         self.late_steps = 0  # realtime: steps served more than a period late
@@ -73,7 +74,8 @@ class WorldActor(Actor):
             self.alive.discard(i)
             self.expected.discard(i)
             self.states.pop(i, None)
-            self.early.pop(i, None)
+            for states in self.early.values():
+                states.pop(i, None)
             self._try_step(out)
 
     def on_message(self, key: str, payload: bytes, out: Outbox) -> None:
@@ -90,10 +92,12 @@ class WorldActor(Actor):
         elif msg.step == self.k and msg.uav not in self.states:
             self.states[msg.uav] = msg
             self._try_step(out)
-        elif msg.step == self.k + 1 and msg.uav not in self.early and (
-            msg.uav not in self.expected or self.wall_period_s is not None
+        elif (
+            self.k < msg.step <= self.k + MAX_EARLY
+            and msg.uav not in self.early.get(msg.step, {})
+            and (msg.uav not in self.expected or (self.wall_period_s is not None and msg.step == self.k + 1))
         ):
-            self.early[msg.uav] = msg
+            self.early.setdefault(msg.step, {})[msg.uav] = msg
         else:
             self.reject(key, f"state of step {msg.step} while at step {self.k}")
 
@@ -135,7 +139,7 @@ class WorldActor(Actor):
         targets = tuple((j, float(p[0]), float(p[1])) for j, p in enumerate(self.positions))
         out.publish(keys.WORLD_TRUTH, Truth(k, k * sc.period_s, targets, tuple(uavs)).encode())
         self.expected = set(served) & self.alive
-        self.states, self.early = self.early, {}
+        self.states = self.early.pop(k + 1, {})
         self.step_times.append(time.perf_counter() - t0)
         if k == sc.steps - 1:
             self.finished = True
