@@ -143,11 +143,12 @@ def lift(xy: np.ndarray, z: float) -> np.ndarray:
 
 
 def triangulate(g: BaseGeometry) -> tuple[np.ndarray, np.ndarray]:
-    """Triangles covering a polygonal set, holes left out: (vertices (3m, 2), indices (m, 3)).
+    """Triangles covering a polygonal set, holes left out: (vertices (n, 2), indices (m, 3)).
 
     shapely's constrained Delaunay triangulation (GEOS): its triangles' edges include
     every edge of the polygon and its holes, and their union is the polygon. Triangles
-    come out counter-clockwise (their normal points up).
+    come out counter-clockwise (their normal points up). Triangles share their corners
+    (an indexed mesh, n about m instead of 3m vertices): a third of the bytes to log.
     """
     if g.is_empty:
         return np.zeros((0, 2)), np.zeros((0, 3), dtype=np.uint32)
@@ -159,8 +160,9 @@ def triangulate(g: BaseGeometry) -> tuple[np.ndarray, np.ndarray]:
     a, b, d = c[:, 0], c[:, 1], c[:, 2]
     cw = (b[:, 0] - a[:, 0]) * (d[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (d[:, 0] - a[:, 0]) < 0
     c[cw] = c[cw][:, ::-1]
-    verts = c.reshape(-1, 2)
-    return verts, np.arange(len(verts), dtype=np.uint32).reshape(-1, 3)
+    corners = np.ascontiguousarray(c.reshape(-1, 2))
+    _, first, inverse = np.unique(corners.view(np.complex128).ravel(), return_index=True, return_inverse=True)
+    return corners[first], inverse.astype(np.uint32).reshape(-1, 3)
 
 
 def mesh_area(vertices: np.ndarray, indices: np.ndarray) -> float:
