@@ -94,6 +94,7 @@ class ZenohBus:
         self.inbox: queue.Queue = queue.Queue()
         self.stop = threading.Event()
         self.alive: set[str] = set()
+        self.seen: set[str] = set()  # ever alive
         self.publishers: dict[str, zenoh.Publisher] = {}
         self.session: zenoh.Session | None = None
         self.unauthenticated = 0
@@ -168,9 +169,10 @@ class ZenohBus:
                 self.actor.resume(self)
                 for name in sorted(set(self.actor.required_peers()) - self.alive):
                     self.actor.on_peer(name, False, self)
-            if not started and (required <= self.alive or time.monotonic() > deadline):
-                if not required <= self.alive:
-                    log.warning("%s: starting without %s", self.actor.name, sorted(required - self.alive))
+            # Seen once is enough: a peer killed at step 0 comes and goes before we start.
+            if not started and (required <= self.seen or time.monotonic() > deadline):
+                if not required <= self.seen:
+                    log.warning("%s: starting without %s", self.actor.name, sorted(required - self.seen))
                 started = True
                 self.started_at = time.monotonic()
                 self.actor.start(self)
@@ -202,6 +204,7 @@ class ZenohBus:
                 name = name[len("alive/"):]
                 if item[2]:
                     self.alive.add(name)
+                    self.seen.add(name)
                 else:
                     self.alive.discard(name)
                     dropped = dropped or (resume_by is not None and name == "world")

@@ -67,14 +67,34 @@ def test_a_uav_killed_mid_run_leaves_the_others_going(tmp_path):
     assert {"from": 1, "status": "lost", "age": 0} in late["links"]
 
 
-def test_sigint_to_the_supervisor_leaves_a_finished_log(tmp_path):
+def test_a_uav_killed_at_step_0_never_holds_up_the_start(tmp_path):
+    sc = scenario_file(tmp_path, steps=15, **{"faults.kills": [{"uav": 0, "at_step": 0}]})
     out = tmp_path / "run"
+    t = time.monotonic()
+    r = run(["run", str(sc), "--out", str(out), "--quiet"])
+    assert r.returncode == 0, r.stderr
+    assert time.monotonic() - t < 25  # not the 30 s start-up timeout
+    c = contents(out / "log.mcap")
+    assert not any(key.startswith("uav/0/") for key, _ in c)
+    assert ("uav/1/fused", 14) in c and ("uav/2/fused", 14) in c
+    r = run(["run", str(sc), "--out", str(tmp_path / "inproc"), "--quiet", "--executor", "inprocess"])
+    assert differences(out / "log.mcap", tmp_path / "inproc" / "log.mcap") == []
+
+
+def long_run(out) -> subprocess.Popen:
+    """A run long enough to be interrupted, a few seconds in."""
     p = subprocess.Popen(SETFLEET + ["run", "paper-moving", "--planner", "lawnmower", "--steps", "400", "--out", str(out), "--quiet"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and not (out / "log.mcap").exists():
+    while time.monotonic() < deadline and not (out / "pids.json").exists():
         time.sleep(0.1)
     time.sleep(2.5)
+    return p
+
+
+def test_sigint_to_the_supervisor_leaves_a_finished_log(tmp_path):
+    out = tmp_path / "run"
+    p = long_run(out)
     t = time.monotonic()
     p.send_signal(signal.SIGINT)
     p.communicate(timeout=30)
@@ -94,12 +114,7 @@ def test_sigint_to_the_supervisor_leaves_a_finished_log(tmp_path):
 
 def test_salvage_recovers_every_step_before_a_recorder_kill(tmp_path):
     out = tmp_path / "run"
-    p = subprocess.Popen(SETFLEET + ["run", "paper-moving", "--planner", "lawnmower", "--steps", "400", "--out", str(out), "--quiet"],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and not (out / "pids.json").exists():
-        time.sleep(0.1)
-    time.sleep(2.5)
+    p = long_run(out)
     pids = json.loads((out / "pids.json").read_text())
     # Wait for the recorder's chunks to reach the file, then note how far it got.
     before = salvage(out / "log.mcap", tmp_path / "peek.mcap").steps_written

@@ -183,9 +183,6 @@ def _supervise(sc: Scenario, run_id: str, procs: list[Proc], own: ZenohOptions, 
     thawed: set[int] = set()
     steps_seen: dict[int, int] = {}
     q: queue.Queue = queue.Queue()
-    for uav, at in kills.items():
-        if at == 0:
-            _kill(by_name[f"uav/{uav}"])
     last_progress = time.monotonic()
     kill_due: dict[int, float] = {}  # uav -> when to SIGKILL it (it has halted)
     stop_due: dict[int, float] = {}  # uav -> when to SIGSTOP it (it has paused)
@@ -198,6 +195,14 @@ def _supervise(sc: Scenario, run_id: str, procs: list[Proc], own: ZenohOptions, 
 
         subs = [session.declare_subscriber(keys.full(run_id, "uav/*/state"), enqueue)]
         subs += [session.declare_subscriber(keys.full(run_id, keys.fused(u)), enqueue) for u in kills]
+        # A kill at step 0 lands once the UAV is up (it halts before its first state), so
+        # that the others' start-up barrier sees it come and go rather than wait for it.
+        def on_alive(sample) -> None:
+            name = keys.relative(run_id, str(sample.key_expr)) or ""
+            if sample.kind == zenoh.SampleKind.PUT and name.startswith("alive/uav/"):
+                q.put((keys.full(run_id, name[len("alive/"):] + "/up"), b""))
+
+        subs.append(session.liveliness().declare_subscriber(keys.full(run_id, "alive/uav/*"), on_alive, history=True))
         token = session.liveliness().declare_token(keys.full(run_id, keys.alive("supervisor")))
         while True:
             try:
@@ -205,6 +210,11 @@ def _supervise(sc: Scenario, run_id: str, procs: list[Proc], own: ZenohOptions, 
             except queue.Empty:
                 key, head = None, b""
             rest = keys.relative(run_id, key) if key is not None else None
+            if rest and rest.endswith("/up"):
+                uav = int(rest.split("/")[1])
+                if kills.get(uav) == 0:
+                    kill_due.setdefault(uav, time.monotonic() + KILL_GRACE_S)
+                rest = None
             try:
                 kind, uav = keys.parse(rest) if rest else (None, None)
             except ValueError:  # a stranger's key: the receivers count it, we ignore it
