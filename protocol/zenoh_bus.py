@@ -93,6 +93,7 @@ class ZenohBus:
         self.extra_required = list(extra_required or [])
         self.inbox: queue.Queue = queue.Queue()
         self.stop = threading.Event()
+        self.hurry = threading.Event()
         self.alive: set[str] = set()
         self.seen: set[str] = set()  # ever alive
         self.publishers: dict[str, zenoh.Publisher] = {}
@@ -123,7 +124,11 @@ class ZenohBus:
 
     # --- the loop -----------------------------------------------------------------------
     def install_signal_handlers(self) -> None:
+        # The first SIGINT/SIGTERM: stop, after handling what has already arrived. The
+        # second: stop now (what is queued is dropped, the actor still finishes).
         def handler(signum, frame):
+            if self.stop.is_set():
+                self.hurry.set()
             self.stop.set()
 
         signal.signal(signal.SIGINT, handler)
@@ -220,7 +225,7 @@ class ZenohBus:
 
     def _drain(self) -> None:
         """Told to stop: what has already arrived is still handled (the recorder logs it)."""
-        while True:
+        while not self.hurry.is_set():
             try:
                 item = self.inbox.get_nowait()
             except queue.Empty:

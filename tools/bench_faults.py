@@ -62,6 +62,7 @@ class RowResult:
     links: Counter
     unlogged: dict  # process -> published but not in the log
     exit_codes: dict
+    log: Path  # the log read (salvaged if the run left it unfinished)
 
 
 def run_row(row: FaultRow, out: Path, base: str = "paper-moving", steps: int = 100, planner: str | None = "lawnmower",
@@ -74,9 +75,17 @@ def run_row(row: FaultRow, out: Path, base: str = "paper-moving", steps: int = 1
     if row.realtime_scale is not None:
         cmd += ["--realtime", "--time-scale", str(row.realtime_scale)]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
-    rep = audit(out / "log.mcap")
+    log = out / "log.mcap"
+    rep = audit(log)
+    if rep.breaches and not rep.checks:
+        # Unreadable (a recorder that died): what was flushed still counts.
+        from tools.salvage import salvage
+
+        log = out / "salvaged.mcap"
+        salvage(out / "log.mcap", log)
+        rep = audit(log)
     s = json.loads((out / "summary.json").read_text()) if (out / "summary.json").exists() else {}
-    c = contents(out / "log.mcap")
+    c = contents(log)
     links: Counter = Counter()
     logged: Counter = Counter()
     for (key, _), msgs in c.items():
@@ -96,7 +105,7 @@ def run_row(row: FaultRow, out: Path, base: str = "paper-moving", steps: int = 1
     phis = [p for p in rep.phi[len(rep.phi) // 2:] if p is not None]
     return RowResult(row, r.returncode, r.stderr, out, len(rep.violations), rep.checks,
                      statistics.fmean(phis) if phis else None, rep.all_detected_step, links, unlogged,
-                     s.get("exit_codes", {}))
+                     s.get("exit_codes", {}), log)
 
 
 def table(results: list[RowResult]) -> str:
@@ -121,7 +130,7 @@ def plot(results: list[RowResult], path: Path) -> None:
 
     fig, ax = plt.subplots(figsize=(9, 5))
     for r in results:
-        rep = audit(r.out / "log.mcap")
+        rep = audit(r.log)
         ks = [k for k, p in enumerate(rep.phi) if p is not None]
         ax.plot(ks, [rep.phi[k] for k in ks], label=r.row.name, lw=1.2)
     ax.set_xlabel("step k")

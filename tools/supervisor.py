@@ -36,6 +36,7 @@ STALL_TIMEOUT_S = 30.0
 KILL_GRACE_S = 0.2  # between a UAV halting (or pausing) and its SIGKILL (or SIGSTOP)
 _STEP = re.compile(rb'^\{"step":(\d{1,9}),')  # our encoders put the step first
 ESCALATION_S = (3.0, 2.0)  # after SIGINT, after SIGTERM
+RECORDER_FINISH_S = 120.0  # after the last step, for the recorder to empty its queue
 
 
 class SupervisorError(RuntimeError):
@@ -144,7 +145,7 @@ def run_processes(sc: Scenario, out: Path, run_id: str, args) -> ProcessesResult
         error = f"the supervisor could not join the run over Zenoh ({exc}); check --connect/--config"
 
     finally:
-        _shutdown(procs)
+        _shutdown(procs, interrupted or error is not None)
     wall = progress.wall_s(progress.last_step + 1) or (time.perf_counter() - t0)
     result = _collect(out, procs, wall, (progress.first_at - t0) if progress.first_at else None)
     if interrupted:
@@ -281,8 +282,13 @@ def _kill(p: Proc) -> None:
     p.killed = True
 
 
-def _shutdown(procs: list[Proc]) -> None:
-    """Stop whatever still runs: the fleet first, the recorder last, so it logs all."""
+def _shutdown(procs: list[Proc], interrupted: bool = False) -> None:
+    """Stop whatever still runs: the fleet first, the recorder last, so it logs all.
+
+    At the end of a run the recorder may still be working through its queue (it draws
+    the Rerun recording as it goes): it is given the time it needs. After a Ctrl-C or an
+    error, the escalation is quick: a second signal makes it finish at once.
+    """
     fleet = [p for p in procs if p.name != "recorder"]
     recorder = [p for p in procs if p.name == "recorder"]
     for group in (fleet, recorder):
@@ -290,7 +296,8 @@ def _shutdown(procs: list[Proc]) -> None:
             if p.stopped:
                 _signal(p, signal.SIGCONT)
                 p.stopped = False
-        for sig, wait in ((signal.SIGINT, ESCALATION_S[0]), (signal.SIGTERM, ESCALATION_S[1]), (signal.SIGKILL, 5.0)):
+        first = RECORDER_FINISH_S if (group is recorder and not interrupted) else ESCALATION_S[0]
+        for sig, wait in ((signal.SIGINT, first), (signal.SIGTERM, ESCALATION_S[1]), (signal.SIGKILL, 5.0)):
             alive = [p for p in group if p.popen.poll() is None]
             if not alive:
                 break
