@@ -105,8 +105,8 @@ class _Step:
     pts: np.ndarray  # centres of the blocks holding Zbar
     owner: np.ndarray  # the member nearest to each block
     mass: np.ndarray  # Zbar cells in each block
-    reach: dict[int, tuple[int, int, int, int]] = None  # rows and columns any footprint of a member's tree covers
-    explore: dict[int, np.ndarray] = None  # Phi_add (unweighted) at each leaf of a member's tree, product order
+    reach: dict[int, tuple[int, int, int, int]]  # rows r0, r1 and columns c0, c1 any footprint of a member's tree covers
+    explore: dict[int, np.ndarray]  # Phi_add (unweighted) at each leaf of a member's tree, in itertools.product order
 
 
 @dataclass
@@ -179,9 +179,9 @@ class MpcPlanner(Planner):
         return Member(uav, pk, tuple(seed))
 
     def _team(self, ctx: PlanContext) -> list[Member]:
+        # This UAV's own last plan, made at k - 1, as its neighbours received it.
         own_plan = self.last_plan if self.last_step == ctx.step - 1 else ()
         team = [self._member(self.uav, ctx.pose, ctx.step, own_plan, ctx.step)]
-        # Own last plan was made at k - 1: its first position is the current pose.
         for n in ctx.neighbours:
             if n.uav == self.uav or ctx.step - n.step > STALE_STEPS:
                 continue
@@ -221,21 +221,23 @@ class MpcPlanner(Planner):
             owner = ids[np.argmin(((pts[:, None, :] - mp[None, :, :]) ** 2).sum(axis=2), axis=1)]
         else:
             owner = np.zeros(0, dtype=int)
+        trees = {m.uav: self._tree(m.pose) for m in team}
+        reach = {}
+        for u, tree in trees.items():
+            ws = [w for _, w in tree.values() if not w.empty]
+            reach[u] = (min(w.r0 for w in ws), max(w.r1 for w in ws), min(w.c0 for w in ws), max(w.c1 for w in ws)) if ws else (0, 0, 0, 0)
+        mass = counts[br, bc].astype(float)
+        leaves = list(itertools.product(range(len(self.options)), repeat=self.h))
+        explore = {m.uav: self._explore(m, np.array([[trees[m.uav][p][0].x, trees[m.uav][p][0].y] for p in leaves]), pts, owner, mass)
+                   for m in team}
         st = _Step(
             zbar=zbar,
-            trees={m.uav: self._tree(m.pose) for m in team},
+            trees=trees,
             forecasts=[forecast(z, g, self.h, self.reach) for z in targets] if self.criterion == "tracking" else [],
             n_targets=len(targets),
             paper_term=paper_detected([z.area for z in targets], self.mu, self.h),
-            pts=pts, owner=owner, mass=counts[br, bc].astype(float),
+            pts=pts, owner=owner, mass=mass, reach=reach, explore=explore,
         )
-        st.reach = {}
-        for u, tree in st.trees.items():
-            ws = [w for _, w in tree.values() if not w.empty]
-            st.reach[u] = (min(w.r0 for w in ws), max(w.r1 for w in ws), min(w.c0 for w in ws), max(w.c1 for w in ws)) if ws else (0, 0, 0, 0)
-        leaves = list(itertools.product(range(len(self.options)), repeat=self.h))
-        st.explore = {m.uav: self._explore(m, np.array([[st.trees[m.uav][p][0].x, st.trees[m.uav][p][0].y] for p in leaves]),
-                                           pts, owner, st.mass) for m in team}
         # Two starts: the plans the members published, improved by one best-response
         # round, and a sequential pass (each member in id order against those before it
         # only). The one of lower predicted cost (ties: the published plans) then gets
