@@ -181,7 +181,7 @@ class ZenohBus:
                 started = True
                 self.started_at = time.monotonic()
                 self.actor.start(self)
-                for name in sorted(set(self.actor.required_peers()) - self.alive):
+                for name in sorted(required - self.alive):
                     self.actor.on_peer(name, False, self)
                 for item in held:
                     self._dispatch(item)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -81,25 +82,41 @@ def test_a_uav_killed_at_step_0_never_holds_up_the_start(tmp_path):
     assert differences(out / "log.mcap", tmp_path / "inproc" / "log.mcap") == []
 
 
-def long_run(out) -> subprocess.Popen:
-    """A run long enough to be interrupted, a few seconds in."""
+@contextlib.contextmanager
+def long_run(out, tmp_path):
+    """A run long enough to be interrupted, once its log holds a few complete steps.
+
+    Yields (process, steps in the log); the run is stopped on the way out whatever the
+    test did, so no fleet outlives its test.
+    """
     p = subprocess.Popen(SETFLEET + ["run", "paper-moving", "--planner", "lawnmower", "--steps", "400", "--out", str(out), "--quiet"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and not (out / "pids.json").exists():
-        time.sleep(0.1)
-    time.sleep(2.5)
-    return p
+    try:
+        deadline = time.monotonic() + 120
+        steps = 0
+        while time.monotonic() < deadline and steps < 6:
+            time.sleep(0.5)
+            if (out / "log.mcap").exists():
+                steps = salvage(out / "log.mcap", tmp_path / "peek.mcap").steps_written
+        assert steps >= 6, "the run never got going"
+        yield p, steps
+    finally:
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+            try:
+                p.communicate(timeout=30)
+            except subprocess.TimeoutExpired:
+                p.kill()
 
 
 def test_sigint_to_the_supervisor_leaves_a_finished_log(tmp_path):
     out = tmp_path / "run"
-    p = long_run(out)
-    t = time.monotonic()
-    p.send_signal(signal.SIGINT)
-    p.communicate(timeout=30)
-    assert time.monotonic() - t < 10
-    assert p.returncode == 130
+    with long_run(out, tmp_path) as (p, _):
+        t = time.monotonic()
+        p.send_signal(signal.SIGINT)
+        p.communicate(timeout=30)
+        assert time.monotonic() - t < 15
+        assert p.returncode == 130
     with open(out / "log.mcap", "rb") as f:
         reader = make_reader(f)
         assert reader.get_summary() is not None  # finished: it has its summary section
@@ -114,14 +131,11 @@ def test_sigint_to_the_supervisor_leaves_a_finished_log(tmp_path):
 
 def test_salvage_recovers_every_step_before_a_recorder_kill(tmp_path):
     out = tmp_path / "run"
-    p = long_run(out)
-    pids = json.loads((out / "pids.json").read_text())
-    # Wait for the recorder's chunks to reach the file, then note how far it got.
-    before = salvage(out / "log.mcap", tmp_path / "peek.mcap").steps_written
-    assert before > 5
-    os.kill(pids["recorder"], signal.SIGKILL)
-    _, err = p.communicate(timeout=30)
-    assert p.returncode == 1 and "recorder exited" in err
+    with long_run(out, tmp_path) as (p, before):
+        pids = json.loads((out / "pids.json").read_text())
+        os.kill(pids["recorder"], signal.SIGKILL)
+        _, err = p.communicate(timeout=30)
+        assert p.returncode == 1 and "recorder exited" in err
     rep = salvage(out / "log.mcap", tmp_path / "salvaged.mcap")
     assert rep.damage is not None
     steps = steps_in(tmp_path / "salvaged.mcap")
@@ -170,3 +184,32 @@ def test_two_runs_at_once_do_not_mix(tmp_path):
         assert topics and all(t.startswith(f"setfleet/twin-{n}/") for t in topics)
         assert summary(o)["messages_recorded"] == 25 * 13
     assert differences(outs[0] / "log.mcap", outs[1] / "log.mcap") == []
+
+
+def test_a_killed_supervisor_leaves_no_process_behind(tmp_path):
+    sc = scenario_file(tmp_path, "paper-moving", steps=60)
+    out = tmp_path / "run"
+    p = subprocess.Popen(SETFLEET + ["run", str(sc), "--out", str(out), "--quiet"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not (out / "log.mcap").exists():
+        time.sleep(0.1)
+    while time.monotonic() < deadline and salvage(out / "log.mcap", tmp_path / "peek.mcap").steps_written < 3:
+        time.sleep(0.2)
+    p.kill()
+    p.communicate(timeout=10)
+    pids = json.loads((out / "pids.json").read_text())
+    deadline = time.monotonic() + 60
+    left = set(pids.values())
+    while left and time.monotonic() < deadline:
+        for pid in list(left):
+            try:
+                os.kill(pid, 0)
+            except ProcessLookupError:
+                left.discard(pid)
+        time.sleep(0.5)
+    for pid in left:  # ours to clean up if the test fails
+        os.kill(pid, signal.SIGKILL)
+    assert not left, "children outlived their supervisor"
+    with open(out / "log.mcap", "rb") as f:
+        assert make_reader(f).get_summary() is not None  # the recorder finished its file

@@ -37,6 +37,7 @@ class RecorderActor(Actor):
         self.last_fused: set[int] = set()
         self.truth_done = False
         self.world_gone = False
+        self.supervisor_gone = False
         self.world_gone_at: float | None = None
         self.now: float | None = None  # wall clock, from on_tick; only to stop waiting
         self.quiet_since: float | None = None
@@ -53,7 +54,9 @@ class RecorderActor(Actor):
     @property
     def done(self) -> bool:
         if self.until_stopped:
-            return False
+            # A supervisor that died cannot stop us: once it and the world are gone
+            # and all is quiet, stop by ourselves rather than outlive the run.
+            return self.timed_out and self.supervisor_gone
         return self.timed_out or (self.truth_done and all(i in self.last_fused for i in self.live))
 
     def on_tick(self, now_s: float, out: Outbox) -> None:
@@ -65,7 +68,9 @@ class RecorderActor(Actor):
             self.timed_out = True
 
     def on_peer(self, name: str, alive: bool, out: Outbox) -> None:
-        if name == "world":
+        if name == "supervisor":
+            self.supervisor_gone = not alive
+        elif name == "world":
             self.world_gone = not alive
         elif name.startswith("uav/"):
             uav = int(name.split("/")[1])
