@@ -36,11 +36,11 @@ def test_bench_speed_quick_makes_the_table_and_audits_clean(tmp_path):
         assert re.search(rf"\| paper-moving \| {kind} \| \d+ \|", md), kind
     # the scaling table has the quick fleets, each with a realtime factor and memory
     for n in (3, 6):
-        row = re.search(rf"^\| {n} \| .*$", md, re.M)
+        row = re.search(rf"^\| {n} \| complete \| .*$", md, re.M)
         assert row, n
         cells = [c.strip() for c in row.group(0).strip("|").split("|")]
-        assert cells[5] != "-" and cells[6] != "-", cells  # RTF processes, in-process
-        assert cells[11] != "-", cells  # RSS per UAV
+        assert cells[6] != "-" and cells[7] != "-", cells  # RTF processes, in-process
+        assert cells[12] != "-", cells  # RSS per UAV
     assert "Containment violations in all runs: 0" in md
     assert not re.search(r"\| (processes|inprocess) \| \d+ \| \d+ \| [1-9]", md), "a run with violations"
     assert (out / "scaling.png").stat().st_size > 1000

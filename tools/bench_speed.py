@@ -67,13 +67,21 @@ TARGET_FLAT_RATIO = 1.2
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quick", action="store_true",
-                   help="a small, fast version (10 steps, fleets of 3 and 6, one repeat, no long run), for a test")
+                   help="a small, fast version (10 steps, fleets of 3 and 6 on a complete graph, one repeat, no long run), for a test")
     p.add_argument("--out", default="runs/bench-speed", help="folder for the runs and speed.md (default runs/bench-speed)")
     p.add_argument("--repeat", type=int, default=None, help="runs of each paper scenario, medians printed (default 3; --quick: 1)")
     p.add_argument("--planner", choices=PLANNERS, default="lawnmower",
                    help="planner of every run (default lawnmower: the bench measures transport and estimation, not planning)")
     p.add_argument("--steps", type=int, help="steps of the paper and scaling runs (default the scenario's 100; --quick: 10)")
+    p.add_argument("--scenarios", default="paper-static,paper-moving",
+                   help="the paper scenarios of the first tables (default paper-static,paper-moving)")
     p.add_argument("--fleets", default=None, help="fleet sizes of the scaling table (default 3,6,12,24; --quick: 3,6)")
+    p.add_argument("--scale-steps", type=int, default=None,
+                   help="steps of the scaling runs (default 40: the sets reach their size in about 20; --quick: --steps)")
+    p.add_argument("--scale-graphs", default=None,
+                   help="communication graphs of the scaling runs (default complete,ring; --quick: complete): with a "
+                        "complete graph each UAV decodes and fuses every other UAV's estimate, with a ring two")
+    p.add_argument("--config", metavar="FILE", help="a Zenoh JSON5 configuration file for every processes run (setfleet run --config)")
     p.add_argument("--long-steps", type=int, default=1000, help="steps of the long in-process run (0: none; --quick: none)")
     p.add_argument("--plots", metavar="DIR",
                    help="folder for the PNG plots and a copy of speed.md (default docs/speed in the source tree; --quick: OUT)")
@@ -91,13 +99,16 @@ def tiles_for(n: int) -> tuple[int, int]:
     return tx, ty
 
 
-def fleet_scenario(n: int, steps: int | None = None, planner: str = "lawnmower", seed: int = 1) -> Scenario:
+def fleet_scenario(n: int, steps: int | None = None, planner: str = "lawnmower", seed: int = 1,
+                   graph: str = "complete") -> Scenario:
     """paper-moving grown for n UAVs: its town tiled, 6 targets a tile drawn from the seed,
-    UAVs spread along the south edge (the scenario default), the rest as paper-moving."""
+    UAVs spread along the south edge (the scenario default), the rest as paper-moving but
+    the communication graph."""
     base = load_scenario("paper-moving")
     tx, ty = tiles_for(n)
     doc = copy.deepcopy(base.data)
-    doc["name"] = f"scale-{n}"
+    doc["name"] = f"scale-{n}-{graph}"
+    doc["comms"]["graph"] = graph
     doc["seed"] = seed
     if steps is not None:
         doc["steps"] = steps
@@ -189,12 +200,14 @@ def _proc_cpu(pid: int) -> float | None:
     return (int(rest[11]) + int(rest[12])) / _TCK
 
 
-def run_cli(label: str, scenario_file: Path, out: Path, executor: str) -> Run:
+def run_cli(label: str, scenario_file: Path, out: Path, executor: str, config: str | None = None) -> Run:
     """``setfleet run FILE --out OUT --quiet --executor E`` as a child; its rusage and timings."""
     if out.exists():
         shutil.rmtree(out)
     out.mkdir(parents=True)
     cmd = SETFLEET + ["run", str(scenario_file), "--out", str(out), "--quiet", "--executor", executor]
+    if config and executor == "processes":
+        cmd += ["--config", config]
     t_cmd = time.time()
     t0 = time.perf_counter()
     with open(out / "bench-stdout.txt", "wb") as so, open(out / "bench-stderr.txt", "wb") as se:
@@ -435,28 +448,28 @@ def plot_scaling(rows: list[dict], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    n = [r["uavs"] for r in rows]
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
-    a.plot(n, [r["rtf_proc"] or float("nan") for r in rows], "o-", label="processes over Zenoh")
-    a.plot(n, [r["rtf_inproc"] or float("nan") for r in rows], "s--", label="in-process")
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.2))
+    ns = sorted({r["uavs"] for r in rows})
+    for g, style in zip(sorted({r["graph"] for r in rows}), ("-", "--", ":", "-.")):
+        rs = sorted((r for r in rows if r["graph"] == g), key=lambda r: r["uavs"])
+        n = [r["uavs"] for r in rs]
+        a.plot(n, [r["rtf_proc"] or float("nan") for r in rs], "o" + style, color="C0", label=f"processes, {g} graph")
+        a.plot(n, [r["rtf_inproc"] or float("nan") for r in rs], "s" + style, color="C1", label=f"in-process, {g} graph")
+        b.plot(n, [r["rss_uav"] or float("nan") for r in rs], "o" + style, color="C0", label=f"UAV process (largest), {g}")
+        b.plot(n, [r["rss_recorder"] or float("nan") for r in rs], "v" + style, color="C2", label=f"recorder, {g}")
+        b.plot(n, [r["rss_inproc"] or float("nan") for r in rs], "s" + style, color="C1", label=f"in-process (whole fleet), {g}")
+        b.plot(n, [r["rss_world"] or float("nan") for r in rs], "^" + style, color="C3", label=f"world, {g}")
     a.axhline(TARGET_RTF_24, color="k", ls=":", lw=1, label=f"target for 24 UAVs: {TARGET_RTF_24:g}x")
-    a.set_yscale("log")
-    a.set_xscale("log", base=2)
-    a.set_xticks(n, [str(x) for x in n])
-    a.set_xlabel("UAVs (area grows with the fleet)")
-    a.set_ylabel("realtime factor")
-    a.legend(fontsize=8)
-    a.set_title("Realtime factor")
-    b.plot(n, [r["rss_uav"] or float("nan") for r in rows], "o-", label="UAV process (largest)")
-    b.plot(n, [r["rss_world"] or float("nan") for r in rows], "^-", label="world process")
-    b.plot(n, [r["rss_recorder"] or float("nan") for r in rows], "v-", label="recorder process")
-    b.plot(n, [r["rss_inproc"] or float("nan") for r in rows], "s--", label="in-process (whole fleet)")
     b.axhline(TARGET_RSS_UAV_MB, color="k", ls=":", lw=1, label=f"target per UAV: {TARGET_RSS_UAV_MB:g} MB")
-    b.set_xscale("log", base=2)
-    b.set_xticks(n, [str(x) for x in n])
-    b.set_xlabel("UAVs")
+    for ax in (a, b):
+        ax.set_xscale("log", base=2)
+        ax.set_xticks(ns, [str(x) for x in ns])
+        ax.set_xlabel("UAVs (area grows with the fleet: 3 UAVs per 500 m tile)")
+        ax.legend(fontsize=7)
+    a.set_yscale("log")
+    a.set_ylabel("realtime factor")
+    a.set_title("Realtime factor")
     b.set_ylabel("peak resident memory (MB)")
-    b.legend(fontsize=8)
     b.set_title("Memory")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -474,7 +487,7 @@ def main(args) -> int:
     quick = args.quick
     repeat = args.repeat if args.repeat is not None else (1 if quick else 3)
     steps = args.steps if args.steps is not None else (10 if quick else None)
-    fleets = [int(x) for x in (args.fleets or ("3,6" if quick else "3,6,12,24")).split(",") if x.strip()]
+    fleets = [int(x) for x in (args.fleets if args.fleets is not None else ("3,6" if quick else "3,6,12,24")).split(",") if x.strip()]
     long_steps = 0 if quick else args.long_steps
     out = Path(args.out)
     plots = Path(args.plots) if args.plots else (out if quick else REPO / "docs" / "speed")
@@ -483,10 +496,12 @@ def main(args) -> int:
     load0 = os.getloadavg()
     t_bench = time.perf_counter()
 
-    papers = {name: paper_scenario(name, steps, args.planner) for name in ("paper-static", "paper-moving")}
-    scaled = {n: fleet_scenario(n, steps, args.planner) for n in fleets}
+    papers = {name: paper_scenario(name, steps, args.planner) for name in args.scenarios.split(",") if name.strip()}
+    graphs = [g for g in (args.scale_graphs or ("complete" if quick else "complete,ring")).split(",") if g.strip()]
+    scale_steps = args.scale_steps if args.scale_steps is not None else (steps if quick else 40)
+    scaled = {f"scale-{n}-{g}": fleet_scenario(n, scale_steps, args.planner, graph=g) for g in graphs for n in fleets}
     files: dict[str, Path] = {}
-    for name, sc in list(papers.items()) + [(f"scale-{n}", sc) for n, sc in scaled.items()]:
+    for name, sc in list(papers.items()) + list(scaled.items()):
         files[name] = out / "scenarios" / f"{name}.toml"
         files[name].write_text(sc.to_toml(), encoding="utf-8")
 
@@ -495,15 +510,15 @@ def main(args) -> int:
         for r in range(repeat):
             jobs.append((name, f"{name} #{r + 1}", "processes", out / "runs" / f"{name}-proc-{r + 1}"))
             jobs.append((name, f"{name} #{r + 1}", "inprocess", out / "runs" / f"{name}-inproc-{r + 1}"))
-    for n in fleets:
-        jobs.append((f"scale-{n}", f"{n} UAVs", "processes", out / "runs" / f"scale-{n}-proc"))
-        jobs.append((f"scale-{n}", f"{n} UAVs", "inprocess", out / "runs" / f"scale-{n}-inproc"))
+    for key, sc in scaled.items():
+        jobs.append((key, f"{sc.uavs.count} UAVs, {sc.comms.graph}", "processes", out / "runs" / f"{key}-proc"))
+        jobs.append((key, f"{sc.uavs.count} UAVs, {sc.comms.graph}", "inprocess", out / "runs" / f"{key}-inproc"))
     runs: dict[str, list[Run]] = {}
     bar = tqdm(total=len(jobs) + (1 if long_steps else 0), desc="bench speed", unit="run",
                disable=True if args.no_progress else None, file=sys.stderr)
     for group, label, executor, run_out in jobs:
         bar.set_postfix_str(f"{label} {executor}")
-        runs.setdefault(group, []).append(run_cli(label, files[group], run_out, executor))
+        runs.setdefault(group, []).append(run_cli(label, files[group], run_out, executor, args.config))
         bar.update(1)
     lr = None
     if long_steps:
@@ -526,18 +541,18 @@ def main(args) -> int:
     return 1 if bad else 0
 
 
-def _rows_scaling(runs: dict[str, list[Run]], fleets: list[int], scaled: dict[int, Scenario]) -> list[dict]:
+def _rows_scaling(runs: dict[str, list[Run]], scaled: dict[str, Scenario]) -> list[dict]:
     rows = []
-    for n in fleets:
-        rs = runs.get(f"scale-{n}", [])
+    for key, sc in scaled.items():
+        n = sc.uavs.count
+        rs = runs.get(key, [])
         proc = next((r for r in rs if r.executor == "processes"), None)
         inproc = next((r for r in rs if r.executor == "inprocess"), None)
-        sc = scaled[n]
         uav_rss = [s.get("max_rss_mb") for k, s in (proc.stats.items() if proc else []) if k.startswith("uav-")]
         uav_cpu = [proc.cpu_ms(k) for k in (proc.step_cpu_s if proc else []) if k.startswith("uav/")]
         steps = proc.steps if proc and proc.steps else sc.steps
         rows.append({
-            "uavs": n, "sc": sc,
+            "uavs": n, "sc": sc, "graph": sc.comms.graph,
             "rtf_proc": proc.rtf if proc else None, "rtf_inproc": inproc.rtf if inproc else None,
             "wall_proc": proc.wall_s if proc else None, "wall_inproc": inproc.wall_s if inproc else None,
             "cpu_proc": proc.cpu_ms() if proc else None,
@@ -674,7 +689,7 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
     L.append(f"Sets are capped at MAX_SET_VERTICES = {max_vertices} by outer simplification (agents/node.py).")
 
     # -- scaling --
-    srows = _rows_scaling(runs, fleets, scaled)
+    srows = _rows_scaling(runs, scaled)
     L.append("")
     L.append("## Scaling (paper-moving's 500 m town tiled, area per UAV about constant)")
     L.append("")
@@ -684,20 +699,21 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
         xmin, ymin, xmax, ymax = sc.bounds
         wp, wi = r["wall_proc"], r["wall_inproc"]
         rows.append([
-            r["uavs"], f"{(xmax - xmin) / 1000:g} x {(ymax - ymin) / 1000:g} km", sc.targets.count, len(sc.obstacles), sc.steps,
+            r["uavs"], r["graph"], f"{(xmax - xmin) / 1000:g} x {(ymax - ymin) / 1000:g} km", sc.targets.count, len(sc.obstacles), sc.steps,
             fmt(r["rtf_proc"]), fmt(r["rtf_inproc"]), fmt(wp / wi if wp and wi else None, ".2f"),
             fmt(r["cpu_proc"], ".0f") + " / " + fmt(r["cpu_inproc"], ".0f"),
             fmt(r["cpu_uav"], ".1f"), fmt(r["cpu_recorder"], ".1f"),
             fmt(r["rss_uav"], ".0f"), fmt(r["rss_world"], ".0f"), fmt(r["rss_recorder"], ".0f"), fmt(r["rss_inproc"], ".0f"),
             fmt(r["first"], ".2f"), fmt(r["violations"], "d"),
         ])
-    L.append(table(["UAVs", "area", "targets", "buildings", "steps", "RTF processes", "RTF in-process",
+    L.append(table(["UAVs", "graph", "area", "targets", "buildings", "steps", "RTF processes", "RTF in-process",
                     "processes / in-process wall", "CPU ms/step stepping, proc / in-proc", "CPU ms/step per UAV process",
                     "CPU ms/step recorder", "RSS MB per UAV (max)", "RSS MB world", "RSS MB recorder",
                     "RSS MB in-process", "command to first step (s)", "violations"], rows))
     L.append("")
-    L.append("The communication graph is paper-moving's (complete): each UAV receives, decodes and fuses the "
-             "estimates of every other UAV, so the work per step grows as the square of the fleet.")
+    L.append("With paper-moving's complete graph each UAV receives, decodes and fuses the estimate of every other "
+             "UAV, so the work per step grows as the square of the fleet; with a ring, two neighbours each. "
+             "RSS counts the Zenoh shared-memory pools a process has mapped (16 MB per peer sending it large messages).")
 
     # -- long run --
     if lr is not None:
@@ -750,12 +766,11 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
     trows.append([f"paper-static, processes, >= {TARGET_RTF_STATIC:g}x realtime (T = 1 s)", fmt(rtf) + "x", _verdict(rtf, TARGET_RTF_STATIC, True)])
     trows.append([f"paper-static, first step within {TARGET_FIRST_STEP_S:g} s of the command", fmt(first, ".2f") + " s",
                   _verdict(first, TARGET_FIRST_STEP_S, False)])
-    big = next((r for r in srows if r["uavs"] == 24), None)
-    if big is not None:
-        trows.append([f"24 UAVs on 1.5 km x 1.5 km, >= {TARGET_RTF_24:g}x realtime", fmt(big["rtf_proc"]) + "x",
-                      _verdict(big["rtf_proc"], TARGET_RTF_24, True)])
-        trows.append([f"24 UAVs, < {TARGET_RSS_UAV_MB:g} MB resident per UAV process", fmt(big["rss_uav"], ".0f") + " MB",
-                      _verdict(big["rss_uav"], TARGET_RSS_UAV_MB, False)])
+    for big in (r for r in srows if r["uavs"] == 24):
+        trows.append([f"24 UAVs on 1.5 km x 1.5 km ({big['graph']} graph), >= {TARGET_RTF_24:g}x realtime",
+                      fmt(big["rtf_proc"]) + "x", _verdict(big["rtf_proc"], TARGET_RTF_24, True)])
+        trows.append([f"24 UAVs ({big['graph']} graph), < {TARGET_RSS_UAV_MB:g} MB resident per UAV process",
+                      fmt(big["rss_uav"], ".0f") + " MB", _verdict(big["rss_uav"], TARGET_RSS_UAV_MB, False)])
     if lr is not None:
         _, _, ratio = flat_ratio(lr.cpu, lr.steps)
         trows.append([f"cost per step flat: last 100 steps <= {TARGET_FLAT_RATIO:g} x steps 100-200 (CPU)", fmt(ratio, ".2f"),
