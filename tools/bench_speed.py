@@ -346,6 +346,7 @@ class LongRun:
     wall: list[float]  # seconds per step (world's truth to world's truth)
     cpu: list[float]  # CPU seconds of this process per step
     uav: list[float]  # summed UAV phases per step (max over UAVs), seconds
+    phases: dict[str, list[float]]  # UAV 0's timings, one entry a step (decode: summed a step)
     violations: int
     checks: int
     vertices: dict[int, tuple[int, int]]
@@ -379,7 +380,13 @@ def long_run(sc: Scenario, out: Path) -> LongRun:
     per_uav = [_uav_step_costs(u.timings) for u in res.uavs]
     uav = [max(v[k] for v in per_uav) for k in range(min(len(v) for v in per_uav))] if per_uav else []
     rep = audit(res.log_path)
-    return LongRun(sc.steps, wall, cpu, uav, len(rep.violations), rep.checks, vertex_series(res.log_path), res.wall_s,
+    t0 = res.uavs[0].timings if res.uavs else {}
+    phases = {ph: list(v) for ph, v in t0.items() if ph not in ("decode", "wait")}
+    if "decode" in t0 and sc.steps:
+        per = len(t0["decode"]) / sc.steps  # messages decoded a step (detections + neighbours' estimates)
+        n = max(1, round(per))
+        phases["decode"] = [sum(t0["decode"][i:i + n]) for i in range(0, len(t0["decode"]), n)]
+    return LongRun(sc.steps, wall, cpu, uav, phases, len(rep.violations), rep.checks, vertex_series(res.log_path), res.wall_s,
                    resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
 
 
@@ -727,6 +734,14 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
             rows.append([lab, fmt(e * 1000 if e else None, ".2f"), fmt(late * 1000 if late else None, ".2f"), fmt(ratio, ".2f"),
                          fmt(median(xs[99:199]) * 1000 if len(xs) > 200 else None, ".2f"),
                          fmt(median(xs[-100:]) * 1000 if xs else None, ".2f")])
+        for ph in PHASES:
+            xs = lr.phases.get(ph)
+            if not xs:
+                continue
+            e, late, ratio = flat_ratio(xs[1:], lr.steps)
+            rows.append([f"UAV 0: {ph}", fmt(e * 1000 if e else None, ".2f"), fmt(late * 1000 if late else None, ".2f"),
+                         fmt(ratio, ".2f"), fmt(median(xs[100:200]) * 1000 if len(xs) > 200 else None, ".2f"),
+                         fmt(median(xs[-100:]) * 1000, ".2f")])
         L.append(table(["cost", "mean, steps 100-200 (ms)", "mean, last 100 (ms)", "ratio last / 100-200",
                         "median, 100-200", "median, last 100"], rows))
         ks = sorted(lr.vertices)
