@@ -129,10 +129,11 @@ def plot(results: list[RowResult], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(9, 5))
-    for r in results:
+    for n, r in enumerate(results):
         rep = audit(r.log)
         ks = [k for k, p in enumerate(rep.phi) if p is not None]
-        ax.plot(ks, [rep.phi[k] for k in ks], label=r.row.name, lw=1.2)
+        # Ten colours in the cycle: the rows past them are dashed so none look alike.
+        ax.plot(ks, [rep.phi[k] for k in ks], label=r.row.name, lw=1.2, ls="-" if n < 10 else "--")
     ax.set_xlabel("step k")
     ax.set_ylabel("fleet Phi_k (m²)")
     ax.set_title("Phi_k under faults (paper-moving, lawnmower)")
