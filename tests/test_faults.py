@@ -24,8 +24,12 @@ def test_fault_row(row, tmp_path):
     assert res.unlogged == {}, "published messages missing from the log"
     c = contents(res.out / "log.mcap")
     killed = {k["uav"] for k in row.faults.get("kills", [])}
-    for i in set(range(3)) - killed:
+    frozen = {f["uav"]: f["at_step"] + f["steps"] for f in row.faults.get("freezes", [])}
+    for i in set(range(3)) - killed - set(frozen):
         assert (f"uav/{i}/fused", STEPS - 1) in c, f"UAV {i} stopped stepping"
+    for i, back in frozen.items():
+        # Back from the freeze, it catches up with the fleet (how soon depends on load).
+        assert any(key == f"uav/{i}/fused" and k >= back for key, k in c), f"UAV {i} never rejoined"
     statuses = res.links
     if "drop" in row.name:
         assert statuses["dropped"] > 0

@@ -26,7 +26,7 @@ class SalvageReport:
     messages_read: int
     messages_written: int
     steps_written: int
-    dropped_step: int | None
+    dropped_step: int | None  # the first step left out (every later one is left out too)
     damage: str | None
 
 
@@ -67,7 +67,9 @@ def salvage(src: str | Path, dst: str | Path) -> SalvageReport:
         by_step[step].append(m)
     steps = sorted(by_step)
     dropped = None
-    if steps and damage is not None and not _complete(by_step, channels, steps):
+    # Messages of a step can arrive after the next step's first ones, so more than the
+    # last step may be torn: drop from the end until a step is whole.
+    while steps and damage is not None and not _complete(by_step, channels, steps):
         dropped = steps[-1]
         steps = steps[:-1]
     with open(dst, "wb") as f:
@@ -90,14 +92,19 @@ def salvage(src: str | Path, dst: str | Path) -> SalvageReport:
 
 
 def _complete(by_step, channels, steps) -> bool:
-    """Whether the last step holds its truth and as many fused sets as the step before."""
-
-    def kinds(k):
-        return [channels[m.channel_id].topic.rsplit("/", 1)[-1] for m in by_step[k]]
-
-    last = kinds(steps[-1])
-    before = kinds(steps[-2]).count("fused") if len(steps) > 1 else 0
-    return "truth" in last and last.count("fused") >= max(1, before)
+    """Whether the last step holds its truth and the fused sets of every UAV served in it."""
+    topics = [(channels[m.channel_id].topic, m) for m in by_step[steps[-1]]]
+    if not any(t.endswith("/world/truth") for t, _ in topics):
+        return False
+    served: set[int] = set()
+    for t, m in topics:
+        if t.endswith("/detections"):
+            try:
+                served |= set(json.loads(m.data).get("served", []))
+            except (ValueError, AttributeError):
+                return False
+    fused = {int(t.rsplit("/", 2)[-2]) for t, _ in topics if t.endswith("/fused")}
+    return bool(served) and served <= fused
 
 
 def add_parser(sub) -> None:
