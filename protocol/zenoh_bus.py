@@ -199,7 +199,8 @@ class ZenohBus:
                 self.actor.on_tick(time.time(), self)
             if item[0] == "resume":
                 if started and hasattr(self.actor, "resume"):
-                    resume_by, dropped = time.monotonic() + 2 * LEASE_MS / 1000, False
+                    # The world's link may have dropped before the SIGCONT reached us.
+                    resume_by, dropped = time.monotonic() + 2 * LEASE_MS / 1000, "world" not in self.alive
                     resumed_at = time.monotonic()
                 continue
             if item[0] == "peer":
