@@ -295,6 +295,13 @@ def fmt(x, spec: str = ".1f", none: str = "-") -> str:
     return none if x is None else format(x, spec)
 
 
+def fmt_rtf(x) -> str:
+    """A realtime factor with the digits that matter: 25.2, 2.20, 0.078."""
+    if x is None:
+        return "-"
+    return format(x, ".1f" if x >= 10 else ".2f" if x >= 0.1 else ".3f")
+
+
 def table(header: list[str], rows: list[list]) -> str:
     out = ["| " + " | ".join(header) + " |", "|" + "|".join(" --- " for _ in header) + "|"]
     out += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
@@ -601,10 +608,10 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
         inproc = [r for r in rs if r.executor == "inprocess"]
         wp, wi = median(r.wall_s for r in proc), median(r.wall_s for r in inproc)
         rows.append([
-            name, f"{sc.steps} x {sc.period_s:g} s", fmt(median(r.rtf for r in proc)),
+            name, f"{sc.steps} x {sc.period_s:g} s", fmt_rtf(median(r.rtf for r in proc)),
             fmt(min((r.rtf for r in proc if r.rtf), default=None)) + " - " + fmt(max((r.rtf for r in proc if r.rtf), default=None)),
             fmt(median(r.summary.get("startup_s") for r in proc), ".2f"), fmt(median(r.first_step_s for r in proc), ".2f"),
-            fmt(median(r.cmd_s for r in proc), ".1f"), fmt(median(r.rtf for r in inproc)),
+            fmt(median(r.cmd_s for r in proc), ".1f"), fmt_rtf(median(r.rtf for r in inproc)),
             fmt(wp / wi if wp and wi else None, ".2f"),
             fmt(median(r.cpu_ms() for r in proc), ".0f") + " / " + fmt(median(r.cpu_ms() for r in inproc), ".0f"),
         ])
@@ -707,7 +714,7 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
         wp, wi = r["wall_proc"], r["wall_inproc"]
         rows.append([
             r["uavs"], r["graph"], f"{(xmax - xmin) / 1000:g} x {(ymax - ymin) / 1000:g} km", sc.targets.count, len(sc.obstacles), sc.steps,
-            fmt(r["rtf_proc"]), fmt(r["rtf_inproc"]), fmt(wp / wi if wp and wi else None, ".2f"),
+            fmt_rtf(r["rtf_proc"]), fmt_rtf(r["rtf_inproc"]), fmt(wp / wi if wp and wi else None, ".2f"),
             fmt(r["cpu_proc"], ".0f") + " / " + fmt(r["cpu_inproc"], ".0f"),
             fmt(r["cpu_uav"], ".1f"), fmt(r["cpu_recorder"], ".1f"),
             fmt(r["rss_uav"], ".0f"), fmt(r["rss_world"], ".0f"), fmt(r["rss_recorder"], ".0f"), fmt(r["rss_inproc"], ".0f"),
@@ -783,7 +790,7 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
                   _verdict(first, TARGET_FIRST_STEP_S, False)])
     for big in (r for r in srows if r["uavs"] == 24):
         trows.append([f"24 UAVs on 1.5 km x 1.5 km ({big['graph']} graph), >= {TARGET_RTF_24:g}x realtime",
-                      fmt(big["rtf_proc"]) + "x", _verdict(big["rtf_proc"], TARGET_RTF_24, True)])
+                      fmt_rtf(big["rtf_proc"]) + "x", _verdict(big["rtf_proc"], TARGET_RTF_24, True)])
         trows.append([f"24 UAVs ({big['graph']} graph), < {TARGET_RSS_UAV_MB:g} MB resident per UAV process",
                       fmt(big["rss_uav"], ".0f") + " MB", _verdict(big["rss_uav"], TARGET_RSS_UAV_MB, False)])
     if lr is not None:
