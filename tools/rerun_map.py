@@ -321,6 +321,9 @@ class RerunMapper:
         # Archetypes of the sets drawn lately, by set key and style: the UAVs of a
         # complete graph mostly hold the same sets, and a triangulation costs milliseconds.
         self._drawn: OrderedDict[tuple, object] = OrderedDict()
+        # A UAV draws its Zbar and up to one set a target; the next UAV (and the fleet) must
+        # still find them: room for two UAVs' worth of sets.
+        self._drawn_cap = max(self.DRAWN_CACHE, 2 * (scenario.targets.count + 2))
         self.viewer: subprocess.Popen | None = None  # a native viewer started by open_recording(spawn=True)
 
     # -- time --
@@ -336,14 +339,14 @@ class RerunMapper:
             self.rec.log(path, rr.Clear(recursive=False))
 
     # -- sets drawn, cached --
-    DRAWN_CACHE = 64  # archetypes kept: a few steps' worth of sets of a dozen UAVs
+    DRAWN_CACHE = 64  # archetypes kept at least; more for a scenario with more sets (see __init__)
 
     def _cached(self, key: tuple, make):
         try:
             v = self._drawn[key]
         except KeyError:
             v = self._drawn[key] = make()
-            if len(self._drawn) > self.DRAWN_CACHE:
+            if len(self._drawn) > self._drawn_cap:
                 self._drawn.popitem(last=False)
             return v
         self._drawn.move_to_end(key)
