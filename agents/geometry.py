@@ -89,7 +89,12 @@ def dilate_box(g: BaseGeometry, r: float) -> BaseGeometry:
 
 def measurement_box(y: tuple[float, float], w: tuple[float, float]) -> Polygon:
     """The pre-image y - [w] of eq 8, grown by the rounding margin."""
-    return shapely.box(y[0] - w[0] - EPS_M, y[1] - w[1] - EPS_M, y[0] + w[0] + EPS_M, y[1] + w[1] + EPS_M)
+    return grown_box((y[0] - w[0], y[1] - w[1], y[0] + w[0], y[1] + w[1]))
+
+
+def grown_box(b: tuple[float, float, float, float]) -> Polygon:
+    """A box [xmin, ymin, xmax, ymax] (a received pre-image) grown by the rounding margin."""
+    return shapely.box(b[0] - EPS_M, b[1] - EPS_M, b[2] + EPS_M, b[3] + EPS_M)
 
 
 def erode(g: BaseGeometry, margin: float) -> BaseGeometry:

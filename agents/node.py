@@ -16,6 +16,7 @@ from contextlib import contextmanager
 
 from agents import estimator as E
 from agents.dynamics import Pose, step
+from agents import geometry as G
 from agents.geometry import EMPTY
 from agents.planners import make_planner
 from agents.planners.base import Neighbour, PlanContext
@@ -226,7 +227,7 @@ class UavActor(Actor):
             return
         p, z = self.pose, self.scenario.uavs.altitude_m
         self.fov = self.sensor.visible(p.x, p.y, z, p.heading)
-        boxes = [(d.target, _box(d.box)) for d in msg.detections]
+        boxes = [(d.target, G.grown_box(d.box)) for d in msg.detections]
         self.waiting_for = set(msg.served) & set(self.neighbours) if msg.served else set(self.neighbours)
         if msg.deadline is not None:
             self.deadline = msg.deadline
@@ -332,10 +333,3 @@ class UavActor(Actor):
         if prev is None or prev.step <= msg.step:
             self.known[msg.uav] = Neighbour(msg.uav, Pose(msg.x, msg.y, msg.heading), msg.plan, msg.step)
 
-
-def _box(b: tuple[float, float, float, float]):
-    from shapely.geometry import box
-
-    from agents.geometry import EPS_M
-
-    return box(b[0] - EPS_M, b[1] - EPS_M, b[2] + EPS_M, b[3] + EPS_M)
