@@ -9,13 +9,14 @@ cause, is a :class:`ProtocolError`: a receiver counts it, logs it and drops the 
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
+import numpy as np
+import orjson
 import shapely
-from shapely.geometry import MultiPolygon, Polygon, mapping
+from shapely.geometry import MultiPolygon, Polygon
 from shapely.geometry.base import BaseGeometry
 
 MAX_PAYLOAD_BYTES = 16 * 1024 * 1024
@@ -29,15 +30,36 @@ class ProtocolError(ValueError):
 
 # --- sets -------------------------------------------------------------------------
 
+def _rings_of(p: Polygon) -> list[list]:
+    return [shapely.get_coordinates(r).tolist() for r in (p.exterior, *p.interiors)]
+
+
 def encode_set(g: BaseGeometry) -> dict:
+    """A set as a GeoJSON object of plain lists (orjson then writes each float in its
+    shortest form that reads back to the same double: the set is sent exactly)."""
     if g.is_empty:
         return {"type": "MultiPolygon", "coordinates": []}
-    if not isinstance(g, (Polygon, MultiPolygon)):
-        raise ProtocolError(f"a set must be polygonal, got {g.geom_type}")
-    return mapping(g)
+    if isinstance(g, Polygon):
+        return {"type": "Polygon", "coordinates": _rings_of(g)}
+    if isinstance(g, MultiPolygon):
+        return {"type": "MultiPolygon", "coordinates": [_rings_of(p) for p in g.geoms]}
+    raise ProtocolError(f"a set must be polygonal, got {g.geom_type}")
 
 
-def _ring(coords: Any, where: str) -> list[tuple[float, float]]:
+def _ring(coords: Any, where: str, strict: bool) -> np.ndarray:
+    """A ring's positions as an (n, 2) array. The fast way converts the list in C and
+    checks the result; ``strict`` (the payload holds a boolean somewhere, which numpy
+    would read as 0 or 1) or anything the fast way refuses goes position by position,
+    which also names what is wrong."""
+    if not strict and isinstance(coords, list) and len(coords) >= 4:
+        try:
+            a = np.asarray(coords)
+        except (ValueError, TypeError, OverflowError):  # ragged, or not numbers
+            a = None
+        if (a is not None and a.ndim == 2 and a.shape[1] in (2, 3) and a.dtype.kind in "fiu"):
+            a = a[:, :2].astype(np.float64, copy=False)
+            if np.isfinite(a).all():
+                return a
     if not isinstance(coords, list) or len(coords) < 4:
         raise ProtocolError(f"{where}: a ring needs at least 4 positions")
     out = []
@@ -45,26 +67,26 @@ def _ring(coords: Any, where: str) -> list[tuple[float, float]]:
         if not (isinstance(p, list) and len(p) in (2, 3)):
             raise ProtocolError(f"{where}: a position is [x, y]")
         out.append((_num(p[0], where), _num(p[1], where)))
-    return out
+    return np.asarray(out, dtype=np.float64)
 
 
-def _polygon(rings: Any, where: str) -> Polygon:
+def _polygon(rings: Any, where: str, strict: bool) -> Polygon:
     if not isinstance(rings, list) or not rings:
         raise ProtocolError(f"{where}: a polygon is a non-empty list of rings")
-    rs = [_ring(r, where) for r in rings]
+    rs = [_ring(r, where, strict) for r in rings]
     return Polygon(rs[0], rs[1:])
 
 
-def decode_set(obj: Any, where: str = "set") -> BaseGeometry:
+def decode_set(obj: Any, where: str = "set", strict: bool = True) -> BaseGeometry:
     if not isinstance(obj, dict) or obj.get("type") not in ("Polygon", "MultiPolygon"):
         raise ProtocolError(f"{where}: expected a GeoJSON Polygon or MultiPolygon")
     coords = obj.get("coordinates")
     if not isinstance(coords, list):
         raise ProtocolError(f"{where}: coordinates must be a list")
     if obj["type"] == "Polygon":
-        g: BaseGeometry = _polygon(coords, where)
+        g: BaseGeometry = _polygon(coords, where, strict)
     else:
-        g = MultiPolygon([_polygon(p, where) for p in coords]) if coords else MultiPolygon()
+        g = MultiPolygon([_polygon(p, where, strict) for p in coords]) if coords else MultiPolygon()
     if shapely.get_num_coordinates(g) > MAX_VERTICES:
         raise ProtocolError(f"{where}: more than {MAX_VERTICES} vertices")
     if not g.is_valid:
@@ -145,11 +167,14 @@ class Message:
         raise NotImplementedError
 
     @classmethod
-    def from_json(cls, d: dict) -> Message:  # pragma: no cover
+    def from_json(cls, d: dict, strict: bool = True) -> Message:  # pragma: no cover
         raise NotImplementedError
 
     def encode(self) -> bytes:
-        return json.dumps(self.to_json(), separators=(",", ":"), allow_nan=False).encode()
+        out = orjson.dumps(self.to_json(), option=orjson.OPT_SERIALIZE_NUMPY)  # numpy scalars too
+        if b"null" in out:  # orjson writes NaN and infinities as null; no field is ever null
+            raise ProtocolError(f"a {self.TYPE} with a number that is not finite")
+        return out
 
     @classmethod
     def decode(cls, payload: bytes) -> Message:
@@ -160,23 +185,22 @@ class Message:
         if len(payload) > MAX_PAYLOAD_BYTES:
             raise ProtocolError(f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}")
         try:
-            d = json.loads(payload.decode("utf-8"), parse_constant=_no_constant)
-        except (UnicodeDecodeError, ValueError, RecursionError) as exc:
-            # ValueError: JSONDecodeError, and also an integer literal longer than
-            # Python's int_max_str_digits, which json.loads refuses with a plain one.
+            # orjson refuses what JSON does not allow (NaN, Infinity, bad UTF-8), numbers
+            # that overflow a double, and nesting over 1024 levels.
+            d = orjson.loads(payload)
+        except orjson.JSONDecodeError as exc:
             raise ProtocolError(f"not UTF-8 JSON: {exc}") from None
         if not isinstance(d, dict):
             raise ProtocolError("a payload is a JSON object")
+        # No field is a boolean, but numpy would read one in a set as 0 or 1: a payload
+        # with a boolean anywhere is checked position by position.
+        strict = b"true" in payload or b"false" in payload
         try:
-            return cls.from_json(d)
+            return cls.from_json(d, strict)
         except ProtocolError:
             raise
         except (TypeError, ValueError, KeyError, AttributeError, shapely.errors.ShapelyError) as exc:
             raise ProtocolError(f"bad {cls.TYPE}: {exc}") from None
-
-
-def _no_constant(name: str) -> Any:
-    raise ProtocolError(f"{name} is not allowed")
 
 
 @dataclass(frozen=True)
@@ -193,7 +217,7 @@ class State(Message):
         return {"step": self.step, "uav": self.uav, "x": self.x, "y": self.y, "z": self.z, "heading": self.heading}
 
     @classmethod
-    def from_json(cls, d: dict) -> State:
+    def from_json(cls, d: dict, strict: bool = True) -> State:
         return cls(
             _int(_get(d, "step", ""), "step"),
             _int(_get(d, "uav", ""), "uav"),
@@ -238,7 +262,7 @@ class Detections(Message):
         return d
 
     @classmethod
-    def from_json(cls, d: dict) -> Detections:
+    def from_json(cls, d: dict, strict: bool = True) -> Detections:
         dets = []
         seen = set()
         for n, item in enumerate(_list(_get(d, "detections", ""), "detections")):
@@ -284,7 +308,7 @@ def _targets_json(targets: dict) -> list:
     return [{"id": j, "set": encode_set(z)} for j, z in sorted(targets.items())]
 
 
-def _targets_from(v: Any) -> dict[int, BaseGeometry]:
+def _targets_from(v: Any, strict: bool) -> dict[int, BaseGeometry]:
     out: dict[int, BaseGeometry] = {}
     for n, item in enumerate(_list(v, "targets")):
         if not isinstance(item, dict):
@@ -292,7 +316,7 @@ def _targets_from(v: Any) -> dict[int, BaseGeometry]:
         j = _int(_get(item, "id", ""), f"targets[{n}].id")
         if j in out:
             raise ProtocolError(f"targets[{n}]: id {j} twice")
-        out[j] = decode_set(_get(item, "set", ""), f"targets[{n}].set")
+        out[j] = decode_set(_get(item, "set", ""), f"targets[{n}].set", strict)
     return out
 
 
@@ -331,8 +355,8 @@ class Estimate(Message):
         return self._base_json()
 
     @staticmethod
-    def _base_from(d: dict) -> dict:
-        targets = _targets_from(_get(d, "targets", ""))
+    def _base_from(d: dict, strict: bool) -> dict:
+        targets = _targets_from(_get(d, "targets", ""), strict)
         detected = [_int(j, "detected") for j in _list(_get(d, "detected", ""), "detected")]
         if sorted(detected) != sorted(targets) or len(set(detected)) != len(detected):
             raise ProtocolError("detected must list exactly the ids in targets")
@@ -343,13 +367,13 @@ class Estimate(Message):
             y=_num(_get(d, "y", ""), "y"),
             heading=_num(_get(d, "heading", ""), "heading"),
             targets=targets,
-            undetected=decode_set(_get(d, "undetected", ""), "undetected"),
+            undetected=decode_set(_get(d, "undetected", ""), "undetected", strict),
             plan=_points(d.get("plan", []), "plan"),
         )
 
     @classmethod
-    def from_json(cls, d: dict) -> Estimate:
-        return cls(**cls._base_from(d))
+    def from_json(cls, d: dict, strict: bool = True) -> Estimate:
+        return cls(**cls._base_from(d, strict))
 
 
 _ESTIMATE_PROPS = {
@@ -399,16 +423,16 @@ class Fused(Estimate):
         return d
 
     @classmethod
-    def from_json(cls, d: dict) -> Fused:
+    def from_json(cls, d: dict, strict: bool = True) -> Fused:
         links = []
         for n, item in enumerate(_list(d.get("links", []), "links")):
             if not isinstance(item, dict) or item.get("status") not in LINK_STATUSES:
                 raise ProtocolError(f"links[{n}]: expected {{from, status, age}} with a known status")
             links.append(Link(_int(item.get("from"), "links.from"), item["status"], _int(item.get("age", 0), "links.age")))
         return cls(
-            **cls._base_from(d),
+            **cls._base_from(d, strict),
             phi=_num(_get(d, "phi", ""), "phi"),
-            fov=decode_set(_get(d, "fov", ""), "fov"),
+            fov=decode_set(_get(d, "fov", ""), "fov", strict),
             links=tuple(links),
         )
 
@@ -450,7 +474,7 @@ class Truth(Message):
         }
 
     @classmethod
-    def from_json(cls, d: dict) -> Truth:
+    def from_json(cls, d: dict, strict: bool = True) -> Truth:
         targets, uavs = [], []
         for n, t in enumerate(_list(_get(d, "targets", ""), "targets")):
             if not isinstance(t, dict):

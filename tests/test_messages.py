@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
+import shapely
 from shapely.geometry import MultiPolygon, Polygon, box
 
 from protocol import keys
@@ -200,6 +202,42 @@ def test_invalid_polygons():
         d = good()
         d["targets"][0]["set"] = bad
         refused(Estimate, enc(d))
+
+
+@pytest.mark.parametrize("position", [[1, "1"], ["1.5", 1], [True, 1], [1, False], [None, 1], [1], [1, 2, 3, 4], "11"])
+def test_bad_positions_in_a_set_are_refused(position):
+    # Sets decode through numpy; what numpy would quietly accept (a number as a
+    # string, a boolean as 0 or 1, None as NaN) must still be refused.
+    ring = [[0, 0], [10, 0], position, [0, 10], [0, 0]]
+    d = good()
+    d["targets"][0]["set"] = {"type": "Polygon", "coordinates": [ring]}
+    refused(Estimate, enc(d))
+
+
+def test_huge_integers_and_ragged_rings_in_a_set():
+    ring = b"[[0,0],[10,0],[" + b"1" * 400 + b",5],[0,10],[0,0]]"
+    d = good()
+    d["undetected"] = {"type": "Polygon", "coordinates": [[[0, 0], [10, 0], [10, 10], [0, 0]], [[1, 1], [2, 1, 5, 6], [1, 2], [1, 1]]]}
+    refused(Estimate, enc(d))
+    p = enc(good()).replace(b'"undetected":', b'"undetected":{"type":"Polygon","coordinates":[' + ring + b']},"_":')
+    refused(Estimate, p)
+
+
+def test_sets_travel_exactly():
+    # Shortest round-trip floats: what arrives is the double that was sent, bit for bit.
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(-1e4, 1e4, size=(64, 2))
+    g = shapely.convex_hull(shapely.multipoints(pts)).union(box(2e4 + 1e-9, 1 / 3, 2e4 + 7.123456789012345, 5e-7))
+    e = estimate(undetected=g)
+    back = Estimate.decode(e.encode()).undetected
+    assert shapely.equals_exact(back, g, tolerance=0)
+    assert (shapely.get_coordinates(back) == shapely.get_coordinates(g)).all()
+
+
+def test_integer_coordinates_and_3d_positions_decode():
+    d = good()
+    d["undetected"] = {"type": "Polygon", "coordinates": [[[0, 0, 5], [10, 0, 5], [10, 10, 5], [0, 0, 5]]]}
+    assert Estimate.decode(enc(d)).undetected.equals(Polygon([(0, 0), (10, 0), (10, 10)]))
 
 
 def test_duplicate_target_ids():
