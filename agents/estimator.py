@@ -115,13 +115,8 @@ def fuse(own: SetEstimate, received: Iterable[SetEstimate]) -> SetEstimate:
     targets = {}
     for j in sorted(ids):
         z = own.targets.get(j, own.undetected)
-        for r in received:
-            z = G.intersect(z, r.targets.get(j, r.undetected))
-        targets[j] = z
-    zbar = own.undetected
-    for r in received:
-        zbar = G.intersect(zbar, r.undetected)
-    return SetEstimate(targets, zbar)
+        targets[j] = G.intersect_all(z, [r.targets.get(j, r.undetected) for r in received])
+    return SetEstimate(targets, G.intersect_all(own.undetected, [r.undetected for r in received]))
 
 
 def phi(est: SetEstimate, alpha: float) -> float:

@@ -7,6 +7,7 @@ rounding of the overlay. The estimator uses nothing else to change a set.
 
 from __future__ import annotations
 
+import hashlib
 import math
 
 import numpy as np
@@ -104,12 +105,133 @@ def erode(g: BaseGeometry, margin: float) -> BaseGeometry:
     return polygonal(g.buffer(-margin, join_style="mitre"))
 
 
+def _apart(a: BaseGeometry, b: BaseGeometry) -> bool:
+    """The bounding boxes do not meet, so neither do the sets."""
+    ax0, ay0, ax1, ay1 = a.bounds
+    bx0, by0, bx1, by1 = b.bounds
+    return ax1 < bx0 or bx1 < ax0 or ay1 < by0 or by1 < ay0
+
+
+# The short cuts below return the exact result without an overlay: most sets of a fleet
+# are the same set received from several UAVs, or far from a camera's footprint. They
+# keep the set as it is (its vertices too), which also keeps it equal to the copies the
+# other UAVs hold, so that the next fusion takes the short cut again.
+
 def intersect(a: BaseGeometry, b: BaseGeometry) -> BaseGeometry:
+    if a is b:
+        return a
+    if a.is_empty or b.is_empty or _apart(a, b):
+        return EMPTY
+    if shapely.equals_exact(a, b, tolerance=0.0):
+        return a
     return polygonal(a.intersection(b))
 
 
+# intersect_all: a window is worth it when the sets share most of their vertices.
+WINDOW_MIN_VERTICES = 64
+WINDOW_MAX_CHANGED = 0.5  # at most this share of the vertices differ
+WINDOW_MARGIN_M = 1.0
+WINDOW_MAX_AREA = 0.25  # of the first set's bounding box: a larger window is no short cut
+
+
+def _vertex_keys(p: np.ndarray) -> np.ndarray:
+    """One integer per vertex, from the bits of its coordinates (a collision can only
+    make a window too small: less tight, never less outer)."""
+    bits = np.ascontiguousarray(p).view(np.int64)
+    return bits[:, 0] * np.int64(0x9E3779B97F4A7C15 - (1 << 64)) ^ bits[:, 1]
+
+
+def _member(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """x in y, elementwise (np.isin, without its general machinery)."""
+    ys = np.sort(y)
+    i = np.minimum(np.searchsorted(ys, x), len(ys) - 1)
+    return ys[i] == x
+
+
+def _window(pa: np.ndarray, ka: np.ndarray, b: BaseGeometry) -> tuple[float, float, float, float] | None:
+    """A box around where a (vertices pa, keys ka) and b differ, judged by their
+    vertices: those of one set that the other lacks, with their neighbours along the
+    ring (an edge between two shared vertices may cut across). None when too much
+    differs for a box to help; () when no vertex differs."""
+    pb = shapely.get_coordinates(b)
+    n = len(pa) + len(pb)
+    if n < WINDOW_MIN_VERTICES:
+        return None
+    kb = _vertex_keys(pb)
+    ma, mb = ~_member(ka, kb), ~_member(kb, ka)
+    changed = int(ma.sum() + mb.sum())
+    if changed > WINDOW_MAX_CHANGED * n:
+        return None
+    if changed == 0:
+        return ()
+    pts = np.concatenate([p[m | np.roll(m, 1) | np.roll(m, -1)] for p, m in ((pa, ma), (pb, mb))])
+    lo, hi = pts.min(axis=0) - WINDOW_MARGIN_M, pts.max(axis=0) + WINDOW_MARGIN_M
+    return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
+
+
+def _order_key(g: BaseGeometry) -> tuple[int, bytes]:
+    p = shapely.get_coordinates(g)
+    return len(p), hashlib.blake2b(p.tobytes(), digest_size=16).digest()
+
+
+def intersect_all(a: BaseGeometry, others: list[BaseGeometry]) -> BaseGeometry:
+    """The intersection of a with every set of ``others``: an outer bound, exact in practice.
+
+    The sets are taken in an order fixed by their vertices, not by who holds them, so
+    UAVs that fuse the same sets get the same result, vertex for vertex (and the next
+    fusion finds them equal: no overlay). The sets of a fleet are mostly one set cut in
+    a few places (each UAV subtracts what its camera saw), and an overlay of two nearly
+    equal sets spends its time on their shared edges. So the first set, s, is cut only
+    near where each b differs from it: c_b = (s within box W_b) minus b, the result is s
+    minus the union of the c_b. Each c_b lies outside b, so no point of the true
+    intersection is removed, whatever the windows: the result holds it (outer). Where
+    W_b covers all of s minus b (the box is drawn around every vertex the two do not
+    share, and the edges at them), the result is the intersection itself. A b whose
+    window would be large is intersected in full.
+    """
+    sets: list[BaseGeometry] = []
+    for g in (a, *others):
+        if g.is_empty:
+            return EMPTY
+        if not any(g is h or shapely.equals_exact(g, h, tolerance=0.0) for h in sets):
+            sets.append(g)
+    if len(sets) == 1:
+        return a
+    sets.sort(key=_order_key)
+    base, rest = sets[0], sets[1:]
+    if any(_apart(base, b) for b in rest):
+        return EMPTY
+    pa = shapely.get_coordinates(base)
+    ka = _vertex_keys(pa)
+    x0, y0, x1, y1 = base.bounds
+    small = WINDOW_MAX_AREA * (x1 - x0) * (y1 - y0)
+    full: list[BaseGeometry] = []
+    cuts: list[BaseGeometry] = []
+    for b in rest:
+        w = _window(pa, ka, b)
+        if w is None or (w and (w[2] - w[0]) * (w[3] - w[1]) > small):
+            full.append(b)
+        elif w:
+            c = subtract(intersect(base, shapely.box(*w)), b)
+            if not c.is_empty:
+                cuts.append(c)
+    out = base
+    for b in full:
+        out = intersect(out, b)
+    if cuts and not out.is_empty:
+        cut = subtract(out, shapely.union_all(cuts))
+        # The cuts share edges with the set they come from; on rare near-coincident
+        # edges GEOS returns an invalid polygon (nested holes). The plain overlay then.
+        if cut.is_valid:
+            return cut
+        for b in rest:
+            if not any(b is f for f in full):
+                out = intersect(out, b)
+    return out
+
+
 def subtract(a: BaseGeometry, b: BaseGeometry) -> BaseGeometry:
-    if b.is_empty:
+    if a.is_empty or b.is_empty or _apart(a, b):
         return a
     return polygonal(a.difference(b))
 

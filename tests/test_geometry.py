@@ -304,3 +304,75 @@ def test_polygonal_keeps_only_areas():
     assert isinstance(p, (Polygon, MultiPolygon)) and p.area == pytest.approx(1.0)
     assert G.polygonal(shapely.LineString([(0, 0), (1, 1)])).is_empty
     assert G.intersect(box(0, 0, 1, 1), box(1, 0, 2, 1)).is_empty  # a shared edge has no area
+
+
+# --- fusion by intersection: short cuts and windows (agents.geometry.intersect_all) ---------
+
+def fleet_sets(rng: np.random.Generator, n: int):
+    """What a fleet holds: one many-vertex set, each UAV's copy cut by its own camera."""
+    common = shapely.Point(0, 0).buffer(300, quad_segs=64).difference(box(-40, -40, 40, 40))
+    cams = [box(x - 30, y - 20, x + 30, y + 20) for x, y in rng.uniform(-280, 280, size=(n, 2))]
+    return common, [G.subtract(common, c) for c in cams], cams
+
+
+def holds(got, exact) -> bool:
+    """got covers exact, up to the rounding margin (and an empty set holds an empty one)."""
+    return exact.difference(got.buffer(1e-6)).area < 1e-9
+
+
+def test_intersect_all_is_the_intersection_of_a_fleets_sets():
+    rng = np.random.default_rng(7)
+    for _ in range(10):
+        common, held, cams = fleet_sets(rng, 6)
+        exact = common.difference(shapely.union_all(cams))
+        got = G.intersect_all(held[0], held[1:])
+        assert holds(got, exact)  # outer
+        assert got.symmetric_difference(exact).area < 1e-6  # and exact, for such sets
+
+
+def test_intersect_all_is_the_same_whoever_fuses():
+    # Fusing the same sets gives the same vertices, whichever UAV holds which: the next
+    # fusion then finds them equal, and the mapper draws them once.
+    rng = np.random.default_rng(11)
+    _, held, _ = fleet_sets(rng, 5)
+    results = []
+    for i in range(5):
+        order = list(rng.permutation(5))
+        results.append(G.intersect_all(held[i], [held[j] for j in order if j != i]))
+    assert all(shapely.equals_exact(r, results[0], tolerance=0.0) for r in results)
+
+
+def test_intersect_all_is_outer_whatever_the_window():
+    # Sets that share vertices but differ far from them: the window misses part of the
+    # difference, and the result may be loose, never smaller than the intersection.
+    rng = np.random.default_rng(5)
+    for _ in range(30):
+        a, b = random_set(rng), random_set(rng)
+        for others in ([b], [b, a.buffer(-1.0)], [random_set(rng), b]):
+            got = G.intersect_all(a, others)
+            exact = G.polygonal(shapely.intersection_all([a, *others]))
+            assert holds(got, exact)
+    ring = np.array(shapely.Point(0, 0).buffer(100, quad_segs=32).exterior.coords)
+    a = Polygon(ring)
+    b = Polygon(ring[::2])  # every other vertex: all of b's vertices are a's, its edges cut across
+    got = G.intersect_all(a, [b])
+    assert holds(got, a.intersection(b))
+
+
+def test_intersect_all_short_cuts():
+    a = box(0, 0, 10, 10)
+    assert G.intersect_all(a, [a, shapely.box(0, 0, 10, 10)]) is a  # the same set twice, and an equal one
+    assert G.intersect_all(a, [box(20, 20, 30, 30)]).is_empty  # far apart
+    assert G.intersect_all(a, [G.EMPTY]).is_empty
+    assert G.intersect_all(a, []) is a
+    assert G.subtract(a, box(20, 20, 30, 30)) is a  # nothing to take away: the set as it was
+
+
+def test_fuse_equals_pairwise_intersection():
+    rng = np.random.default_rng(3)
+    common, held, _ = fleet_sets(rng, 4)
+    ests = [E.SetEstimate({0: h.intersection(box(-300, -300, 0, 300))}, h) for h in held]
+    f = E.fuse(ests[0], ests[1:])
+    zbar = shapely.intersection_all(held)
+    assert f.undetected.symmetric_difference(zbar).area < 1e-6
+    assert holds(f.undetected, zbar)
