@@ -269,7 +269,9 @@ def run_cli(label: str, scenario_file: Path, out: Path, executor: str, config: s
         first = (out / "scenario.toml").stat().st_mtime - t_cmd + summ["startup_s"]
     step_cpu = {}
     if cpu_first is not None:
-        end = cpu_end if executor == "inprocess" and cpu_end is not None else cpu
+        # To the end of the log: what the command does after (the audit, the summary,
+        # drawing recording.rrd) is not stepping; it is in the command's time.
+        end = cpu_end if cpu_end is not None else cpu
         step_cpu = {k: end[k] - cpu_first.get(k, 0.0) for k in end}
     return Run(label, executor, out, p.returncode, cmd_s, summ, ru.ru_utime + ru.ru_stime, ru.ru_maxrss / 1024, first,
                stats, step_cpu, max(0, int(summ.get("steps", 0)) - 1) if summ else 0)
@@ -700,7 +702,8 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
     if rows:
         L.append(table(["scenario", "set"] + [f"k={k}" for k in header_steps] + ["max"], rows))
     L.append("")
-    L.append(f"Sets are capped at MAX_SET_VERTICES = {max_vertices} by outer simplification (agents/node.py).")
+    L.append(f"Sets are capped at MAX_SET_VERTICES = {max_vertices} by outer simplification with moving targets, "
+             f"{_static_cap()} with static ones (agents/node.py).")
 
     # -- scaling --
     srows = _rows_scaling(runs, scaled)
@@ -825,3 +828,9 @@ def _verdict(x, target, at_least: bool) -> str:
         return "not measured"
     ok = x >= target if at_least else x <= target
     return "met" if ok else "MISSED"
+
+
+def _static_cap() -> int:
+    from agents.node import MAX_SET_VERTICES_STATIC
+
+    return MAX_SET_VERTICES_STATIC
