@@ -17,6 +17,7 @@ from mcap.reader import make_reader
 from tools.audit import audit
 from tools.logdiff import contents, differences
 from tools.mcaplog import iter_messages
+from tools.rerun_map import read_rrd
 from tools.salvage import salvage
 from helpers import SETFLEET, free_port, run, scenario_file, steps_in, summary
 
@@ -37,6 +38,21 @@ def test_processes_and_inprocess_give_the_same_messages(tmp_path):
     assert all(rc == 0 for rc in s["exit_codes"].values())
     for name in ("world", "recorder", "uav-0", "uav-1", "uav-2"):
         assert (a / "logs" / f"{name}.log").is_file()
+    # recording.rrd is drawn from log.mcap once the run is over, by either executor
+    for d in (a, b):
+        rec = read_rrd(d / "recording.rrd")
+        assert rec.steps == set(range(40))
+        assert {f"/uav/{i}/zbar" for i in range(3)} | {"/fleet/zbar"} <= set(rec.at)
+
+
+def test_no_rrd_writes_none_and_removes_a_stale_one(tmp_path):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "recording.rrd").write_bytes(b"of an earlier run")
+    r = run(["run", str(scenario_file(tmp_path, steps=5)), "--out", str(out), "--no-rrd"])
+    assert r.returncode == 0, r.stderr
+    assert not (out / "recording.rrd").exists() and (out / "log.mcap").is_file()
+    assert "recording.rrd" not in r.stdout
 
 
 def test_paper_static_runs_as_processes(tmp_path):

@@ -66,7 +66,8 @@ def test_replay_save_elsewhere(log, tmp_path):
 def test_a_truncated_log_replays_what_is_complete(log, tmp_path, fraction, capsys):
     data = log.read_bytes()
     cut = tmp_path / "log.mcap"
-    cut.write_bytes(data[: int(len(data) * fraction)])
+    end = _chunk_spans(log)[-1][1]  # a fraction of the messages, not of the index after them
+    cut.write_bytes(data[: int(end * fraction)])
     full = all_messages(log)
     stream = read_log(cut)
     got = [(rest, msg.step) for rest, msg in stream.messages()]

@@ -49,19 +49,25 @@ def cmd_run(args) -> int:
     if args.time_scale <= 0:
         print("setfleet run: --time-scale must be > 0", file=sys.stderr)
         return 2
+    # With a viewer attached the recording is drawn as the run goes; else it is made
+    # from log.mcap after the run, off the fleet's clock (the same messages either way).
+    live = bool(args.spawn or args.rerun_connect)
     if args.executor == "inprocess":
         from tools.inprocess import run_inprocess
         from tools.progress import StepBar
 
         from tools.rerun_map import open_recording
 
-        mapper = open_recording(sc, rrd=out / "recording.rrd", recording_id=run_id, spawn=args.spawn,
-                                connect=args.rerun_connect, offline=not (args.spawn or args.rerun_connect))
+        mapper = None
+        if live:
+            mapper = open_recording(sc, rrd=None if args.no_rrd else out / "recording.rrd", recording_id=run_id,
+                                    spawn=args.spawn, connect=args.rerun_connect, offline=False)
         try:
             with StepBar(sc.steps, enabled=not args.quiet) as bar:
-                res = run_inprocess(sc, out, run_id, on_step=bar.update, tap=mapper.on_message)
+                res = run_inprocess(sc, out, run_id, on_step=bar.update, tap=mapper.on_message if mapper else None)
         finally:
-            mapper.close()
+            if mapper is not None:
+                mapper.close()
         extra = {"executor": "inprocess", "messages_published": res.published, "messages_recorded": res.recorded,
                  "rejected": res.rejected}
         wall = res.wall_s
@@ -80,10 +86,19 @@ def cmd_run(args) -> int:
     rep = audit(out / "log.mcap")
     summ = S.build(rep, run_id, wall, sc.period_s, **extra)
     S.write(out, summ)
+    rrd = out / "recording.rrd"
+    if not live and not args.no_rrd:
+        from tools.progress import StepBar
+        from tools.rerun_map import log_to_rrd
+
+        with StepBar(sc.steps, enabled=not args.quiet, desc="recording.rrd") as bar:
+            log_to_rrd(out / "log.mcap", rrd, on_step=bar.update)
+    elif args.no_rrd and rrd.exists():
+        rrd.unlink()  # a recording of an earlier run in this folder would not be of this one
     if not args.quiet:
         print(S.table(summ))
-        print(f"wrote {out / 'log.mcap'}, {out / 'recording.rrd'}, {out / 'summary.json'}")
-        print(f"replay: setfleet replay {out / 'log.mcap'} --spawn   (or open {out / 'recording.rrd'} in the Rerun viewer)")
+        print(f"wrote {out / 'log.mcap'}, " + ("" if args.no_rrd else f"{rrd}, ") + f"{out / 'summary.json'}")
+        print(f"replay: setfleet replay {out / 'log.mcap'} --spawn" + ("" if args.no_rrd else f"   (or open {rrd} in the Rerun viewer)"))
     return 0 if rep.ok else 1
 
 
@@ -125,6 +140,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--quiet", action="store_true", help="no progress bar, no table")
     r.add_argument("--spawn", action="store_true", help="also stream to a native Rerun viewer")
     r.add_argument("--rerun-connect", metavar="URL", help="also stream to a Rerun viewer at this gRPC URL")
+    r.add_argument("--no-rrd", action="store_true",
+                   help="write no recording.rrd (sweeps: setfleet replay makes one from log.mcap when wanted)")
     add_zenoh_flags(r)
     r.set_defaults(func=cmd_run)
 

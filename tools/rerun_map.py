@@ -59,7 +59,7 @@ import subprocess
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable
+from typing import Callable, Iterable
 
 import numpy as np
 import rerun as rr
@@ -68,6 +68,7 @@ import shapely
 from shapely.geometry import Polygon
 from shapely.geometry.base import BaseGeometry
 
+from agents import geometry as G
 from protocol.messages import Detections, Estimate, Fused, Message, State, Truth
 from world.scenario import Obstacle, Scenario
 from world.sensor import SensorModel
@@ -272,7 +273,8 @@ def _intersection(sets: list[BaseGeometry], keys: list[bytes]) -> tuple[BaseGeom
     distinct = dict(zip(keys, sets))
     if len(distinct) == 1:
         return sets[0], keys[0]
-    g = shapely.intersection_all(list(distinct.values()))
+    first, *rest = distinct.values()
+    g = G.intersect_all(first, rest)
     return g, set_key(g)
 
 
@@ -699,11 +701,13 @@ class ReplayResult:
 
 
 def log_to_rrd(mcap_path: str | Path, rrd_path: str | Path | None, *, max_step: int | None = None,
-               connect: str | None = None, spawn: bool = False) -> ReplayResult:
+               connect: str | None = None, spawn: bool = False,
+               on_step: Callable[[int], None] | None = None) -> ReplayResult:
     """Replay ``log.mcap`` through :class:`RerunMapper` into ``rrd_path``.
 
     The log is read as a stream, so a log cut short (a crash, a copy stopped half-way)
     replays up to its last complete chunk. ``max_step``: leave out the steps after it.
+    ``on_step(k)``: called as messages of step k are mapped (a progress bar).
     """
     from tools.replay import read_log  # the tolerant reader; it imports this module lazily
 
@@ -717,6 +721,8 @@ def log_to_rrd(mcap_path: str | Path, rrd_path: str | Path | None, *, max_step: 
                 continue
             mapper.on_message(rest, msg)
             last = msg.step if last is None else max(last, msg.step)
+            if on_step is not None:
+                on_step(last)
     finally:
         mapper.close()
     return ReplayResult(Path(rrd_path) if rrd_path is not None else None, mapper.messages, len(mapper.steps_seen), last,

@@ -107,6 +107,10 @@ def plan_processes(sc: Scenario, out: Path, run_id: str, args) -> tuple[list[Pro
     procs = [Proc("world", [py, "-m", "world", *common("world", hub_listen, user_connect)], True)]
     rerun = (["--spawn"] if getattr(args, "spawn", False) else []) + (
         ["--rerun-connect", args.rerun_connect] if getattr(args, "rerun_connect", None) else [])
+    # Without a live viewer the recorder only logs: recording.rrd is made from log.mcap
+    # once the run is over (setfleet run does it), so drawing never slows the fleet.
+    if not rerun or getattr(args, "no_rrd", False):
+        rerun.append("--no-rrd")
     procs.append(Proc("recorder", [py, "-m", "tools.recorder", "--out", str(out), "--until-stopped", *rerun,
                                    *common("recorder", [], connect)], True))
     for i in range(sc.uavs.count):
