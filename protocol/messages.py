@@ -46,20 +46,38 @@ def encode_set(g: BaseGeometry) -> dict:
     raise ProtocolError(f"a set must be polygonal, got {g.geom_type}")
 
 
-def _ring(coords: Any, where: str, strict: bool) -> np.ndarray:
-    """A ring's positions as an (n, 2) array. The fast way converts the list in C and
-    checks the result; ``strict`` (the payload holds a boolean somewhere, which numpy
-    would read as 0 or 1) or anything the fast way refuses goes position by position,
-    which also names what is wrong."""
-    if not strict and isinstance(coords, list) and len(coords) >= 4:
-        try:
-            a = np.asarray(coords)
-        except (ValueError, TypeError, OverflowError):  # ragged, or not numbers
-            a = None
-        if (a is not None and a.ndim == 2 and a.shape[1] in (2, 3) and a.dtype.kind in "fiu"):
-            a = a[:, :2].astype(np.float64, copy=False)
-            if np.isfinite(a).all():
-                return a
+def _fast_set(kind: str, coords: list) -> BaseGeometry | None:
+    """The set from its coordinates in one pass of C (all rings at once), or None when
+    anything is off: the caller then goes ring by ring, position by position, which
+    names what is wrong (and closes an open ring, as Shapely does)."""
+    flat: list = []
+    ring_ends: list[int] = []
+    poly_ends: list[int] = []
+    for rings in (coords,) if kind == "Polygon" else coords:
+        if not isinstance(rings, list) or not rings:
+            return None
+        for r in rings:
+            if not isinstance(r, list) or len(r) < 4:
+                return None
+            flat.extend(r)
+            ring_ends.append(len(flat))
+        poly_ends.append(len(ring_ends))
+    try:
+        a = np.asarray(flat)
+    except (ValueError, TypeError, OverflowError):  # ragged, or not numbers
+        return None
+    if a.ndim != 2 or a.shape[1] not in (2, 3) or a.dtype.kind not in "fiu":
+        return None
+    a = np.ascontiguousarray(a[:, :2], dtype=np.float64)
+    ro = np.array([0, *ring_ends])
+    if not np.isfinite(a).all() or not (a[ro[:-1]] == a[ro[1:] - 1]).all():
+        return None
+    po = np.array([0, *poly_ends])
+    return shapely.from_ragged_array(shapely.GeometryType.MULTIPOLYGON, a, (ro, po, np.array([0, len(poly_ends)])))[0] \
+        if kind == "MultiPolygon" else shapely.from_ragged_array(shapely.GeometryType.POLYGON, a, (ro, po))[0]
+
+
+def _ring(coords: Any, where: str) -> list[tuple[float, float]]:
     if not isinstance(coords, list) or len(coords) < 4:
         raise ProtocolError(f"{where}: a ring needs at least 4 positions")
     out = []
@@ -67,26 +85,30 @@ def _ring(coords: Any, where: str, strict: bool) -> np.ndarray:
         if not (isinstance(p, list) and len(p) in (2, 3)):
             raise ProtocolError(f"{where}: a position is [x, y]")
         out.append((_num(p[0], where), _num(p[1], where)))
-    return np.asarray(out, dtype=np.float64)
+    return out
 
 
-def _polygon(rings: Any, where: str, strict: bool) -> Polygon:
+def _polygon(rings: Any, where: str) -> Polygon:
     if not isinstance(rings, list) or not rings:
         raise ProtocolError(f"{where}: a polygon is a non-empty list of rings")
-    rs = [_ring(r, where, strict) for r in rings]
+    rs = [_ring(r, where) for r in rings]
     return Polygon(rs[0], rs[1:])
 
 
 def decode_set(obj: Any, where: str = "set", strict: bool = True) -> BaseGeometry:
+    """A set from GeoJSON. ``strict``: the payload holds a boolean somewhere, which numpy
+    would read as 0 or 1, so the fast way is not taken."""
     if not isinstance(obj, dict) or obj.get("type") not in ("Polygon", "MultiPolygon"):
         raise ProtocolError(f"{where}: expected a GeoJSON Polygon or MultiPolygon")
     coords = obj.get("coordinates")
     if not isinstance(coords, list):
         raise ProtocolError(f"{where}: coordinates must be a list")
-    if obj["type"] == "Polygon":
-        g: BaseGeometry = _polygon(coords, where, strict)
-    else:
-        g = MultiPolygon([_polygon(p, where, strict) for p in coords]) if coords else MultiPolygon()
+    g = None if strict or not coords else _fast_set(obj["type"], coords)
+    if g is None:
+        if obj["type"] == "Polygon":
+            g = _polygon(coords, where)
+        else:
+            g = MultiPolygon([_polygon(p, where) for p in coords]) if coords else MultiPolygon()
     if shapely.get_num_coordinates(g) > MAX_VERTICES:
         raise ProtocolError(f"{where}: more than {MAX_VERTICES} vertices")
     if not g.is_valid:

@@ -293,3 +293,24 @@ def test_tall_shadow_reaches_across_the_area_from_outside():
     vis = sm.visible(-1000.0, 0.0, 100.0, 0.0)
     assert not vis.covers(Point(99.0, 0.0)) and not vis.covers(Point(50.0, 0.0))
     assert vis.covers(Point(50.0, 50.0))
+
+
+def test_buildings_off_the_footprint_are_skipped_and_nothing_changes():
+    # The index leaves out buildings whose footprint misses the camera's: the FoV must be
+    # the one every building's shadow gives, at poses all over a town of many buildings.
+    rng = np.random.default_rng(4)
+    town = [prism(x, y, x + w, y + d, h) for x, y, w, d, h in
+            zip(*(rng.uniform(0, 900, 60), rng.uniform(0, 900, 60), rng.uniform(10, 40, 60), rng.uniform(10, 40, 60),
+                  rng.uniform(5, 150, 60)))]
+    town = [o for n, o in enumerate(town) if not any(o.footprint.intersects(p.footprint) for p in town[:n])]
+    sm = model(town, bounds=(-50.0, -50.0, 1000.0, 1000.0), angles=(1.2, 1.0))
+    skipped = 0
+    for x, y, h in zip(rng.uniform(0, 950, 40), rng.uniform(0, 950, 40), rng.uniform(-3, 3, 40)):
+        if any(o.footprint.covers(Point(x, y)) and o.height >= 100.0 for o in town):
+            continue
+        fp = sm.footprint(x, y, 100.0, h)
+        every = [s for s in (shadow(o, x, y, 100.0, sm.reach) for o in town) if s.intersects(fp)]
+        got = sm.shadows(x, y, 100.0, h)
+        assert len(got) == len(every) and all(a.equals(b) for a, b in zip(got, every))
+        skipped += len(town) - len(sm._index.query(fp, predicate="intersects"))
+    assert skipped > 0

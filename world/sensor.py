@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import shapely
@@ -109,11 +110,24 @@ class SensorModel:
     def footprint(self, x: float, y: float, z: float, heading: float) -> Polygon:
         return self.camera.footprint(x, y, z, heading)
 
+    @cached_property
+    def _index(self) -> shapely.STRtree:
+        return shapely.STRtree([o.footprint for o in self.obstacles])
+
     def shadows(self, x: float, y: float, z: float, heading: float) -> list[BaseGeometry]:
-        """The shadows that fall on the footprint (only those: others do not matter)."""
+        """The shadows that fall on the footprint (only those: others do not matter).
+
+        A building whose footprint misses the camera footprint casts no shadow on it,
+        when that footprint is convex and holds the UAV's ground point (a camera
+        looking down): a shadow lies beyond its building on rays from that point, and a
+        ray leaves a convex set once. Only the buildings it meets are looked at then.
+        """
         fp = self.footprint(x, y, z, heading)
+        obstacles = self.obstacles
+        if obstacles and fp.covers(shapely.Point(x, y)):
+            obstacles = tuple(obstacles[i] for i in sorted(self._index.query(fp, predicate="intersects")))
         out = []
-        for o in self.obstacles:
+        for o in obstacles:
             # A tall building's shadow reaches reach + (distance from the UAV to the
             # building) >= every point of the area, wherever the UAV is.
             s = shadow(o, x, y, z, self.reach)
