@@ -55,7 +55,7 @@ class Motion:
             return g
         r = self.reach_m * steps
         grown = G.dilate_box(g, r) if self.perturbation == "box" else G.dilate_disk(g, r)
-        return G.intersect(grown, self.free)
+        return G.intersect(grown, G.near(self.free, grown))
 
 
 def initial(free: BaseGeometry) -> SetEstimate:

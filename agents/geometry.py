@@ -169,6 +169,23 @@ def _window(pa: np.ndarray, ka: np.ndarray, b: BaseGeometry) -> tuple[float, flo
     return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
 
 
+def near(b: BaseGeometry, a: BaseGeometry) -> BaseGeometry:
+    """b within a's bounding box (grown by the window margin): all of b that a can meet.
+
+    A set to fuse or to keep in free space is often small next to a Zbar or the free
+    space, which hold every building of the town as a hole: an overlay would read them
+    all. GEOS's rectangle clip is fast but may return an invalid polygon; b itself then."""
+    if shapely.get_num_coordinates(b) < 4 * WINDOW_MIN_VERTICES:
+        return b
+    x0, y0, x1, y1 = a.bounds
+    bx0, by0, bx1, by1 = b.bounds
+    if x0 <= bx0 and y0 <= by0 and x1 >= bx1 and y1 >= by1:
+        return b
+    m = WINDOW_MARGIN_M
+    c = polygonal(shapely.clip_by_rect(b, x0 - m, y0 - m, x1 + m, y1 + m))
+    return c if c.is_valid else b
+
+
 def _order_key(g: BaseGeometry) -> tuple[int, bytes]:
     p = shapely.get_coordinates(g)
     return len(p), hashlib.blake2b(p.tobytes(), digest_size=16).digest()
@@ -217,7 +234,7 @@ def intersect_all(a: BaseGeometry, others: list[BaseGeometry]) -> BaseGeometry:
                 cuts.append(c)
     out = base
     for b in full:
-        out = intersect(out, b)
+        out = intersect(out, near(b, out))
     if cuts and not out.is_empty:
         cut = subtract(out, shapely.union_all(cuts))
         # The cuts share edges with the set they come from; on rare near-coincident

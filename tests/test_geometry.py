@@ -376,3 +376,15 @@ def test_fuse_equals_pairwise_intersection():
     zbar = shapely.intersection_all(held)
     assert f.undetected.symmetric_difference(zbar).area < 1e-6
     assert holds(f.undetected, zbar)
+
+
+def test_near_keeps_all_of_b_that_a_can_meet():
+    town = box(0, 0, 1000, 1000).difference(shapely.union_all([box(x, y, x + 20, y + 20) for x in range(10, 990, 60)
+                                                                  for y in range(10, 990, 60)]))
+    rng = np.random.default_rng(2)
+    for _ in range(20):
+        a = random_polygon(rng, centre=tuple(rng.uniform(0, 1000, 2)), scale=60.0)
+        c = G.near(town, a)
+        assert G.vertex_count(c) < G.vertex_count(town)
+        assert a.intersection(c).symmetric_difference(a.intersection(town)).area < 1e-6
+    assert G.near(box(0, 0, 1, 1), town).equals(box(0, 0, 1, 1))  # small already: as it is
