@@ -148,11 +148,12 @@ def _member(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return ys[i] == x
 
 
-def _window(pa: np.ndarray, ka: np.ndarray, b: BaseGeometry) -> tuple[float, float, float, float] | None:
-    """A box around where a (vertices pa, keys ka) and b differ, judged by their
-    vertices: those of one set that the other lacks, with their neighbours along the
-    ring (an edge between two shared vertices may cut across). None when too much
-    differs for a box to help; () when no vertex differs."""
+def _window(pa: np.ndarray, ka: np.ndarray, a: BaseGeometry, b: BaseGeometry) -> tuple[float, float, float, float] | None:
+    """A box around where a (vertices pa, keys ka) has points that b lacks, judged by
+    the vertices the two do not share: a's outside b, b's inside a, with their
+    neighbours along the ring (an edge between two shared vertices may cut across).
+    A's own cuts (its vertices inside b, b's outside a) take nothing from b and are
+    left out. None when too much differs for a box to help; () when nothing does."""
     pb = shapely.get_coordinates(b)
     n = len(pa) + len(pb)
     if n < WINDOW_MIN_VERTICES:
@@ -164,7 +165,17 @@ def _window(pa: np.ndarray, ka: np.ndarray, b: BaseGeometry) -> tuple[float, flo
         return None
     if changed == 0:
         return ()
-    pts = np.concatenate([p[m | np.roll(m, 1) | np.roll(m, -1)] for p, m in ((pa, ma), (pb, mb))])
+    ia, ib = np.flatnonzero(ma), np.flatnonzero(mb)
+    ia = ia[~shapely.intersects_xy(b, pa[ia, 0], pa[ia, 1])]
+    ib = ib[shapely.intersects_xy(a, pb[ib, 0], pb[ib, 1])]
+    if not len(ia) and not len(ib):
+        return ()
+    pts = []
+    for p, idx in ((pa, ia), (pb, ib)):
+        if len(idx):
+            near_idx = np.concatenate([idx - 1, idx, idx + 1]) % len(p)
+            pts.append(p[near_idx])
+    pts = np.concatenate(pts)
     lo, hi = pts.min(axis=0) - WINDOW_MARGIN_M, pts.max(axis=0) + WINDOW_MARGIN_M
     return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
 
@@ -225,11 +236,12 @@ def intersect_all(a: BaseGeometry, others: list[BaseGeometry]) -> BaseGeometry:
     full: list[BaseGeometry] = []
     cuts: list[BaseGeometry] = []
     for b in rest:
-        w = _window(pa, ka, b)
+        w = _window(pa, ka, base, b)
         if w is None or (w and (w[2] - w[0]) * (w[3] - w[1]) > small):
             full.append(b)
         elif w:
-            c = subtract(intersect(base, shapely.box(*w)), b)
+            piece = intersect(near(base, shapely.box(*w)), shapely.box(*w))
+            c = subtract(piece, near(b, piece))
             if not c.is_empty:
                 cuts.append(c)
     out = base
