@@ -125,10 +125,12 @@ def phi(est: SetEstimate, alpha: float) -> float:
     return sum(z.area for z in est.targets.values()) / max(1, n) + alpha * est.undetected.area
 
 
-def bound_complexity(est: SetEstimate, max_vertices: int, tol_m: float) -> SetEstimate:
-    """Outer-simplify any set with more than ``max_vertices`` vertices."""
+def bound_complexity(est: SetEstimate, max_vertices: int, tol_m: float, max_target_vertices: int | None = None) -> SetEstimate:
+    """Outer-simplify a Zbar with more than ``max_vertices`` vertices, and a Z_j with more
+    than ``max_target_vertices`` (default: the same)."""
+    zcap = max_vertices if max_target_vertices is None else max_target_vertices
 
-    def cap(g: BaseGeometry) -> BaseGeometry:
-        return G.outer_simplify(g, tol_m) if G.vertex_count(g) > max_vertices else g
+    def cap(g: BaseGeometry, n: int) -> BaseGeometry:
+        return G.outer_simplify(g, tol_m) if G.vertex_count(g) > n else g
 
-    return SetEstimate({j: cap(z) for j, z in est.targets.items()}, cap(est.undetected))
+    return SetEstimate({j: cap(z, zcap) for j, z in est.targets.items()}, cap(est.undetected, max_vertices))

@@ -186,7 +186,7 @@ def near(b: BaseGeometry, a: BaseGeometry) -> BaseGeometry:
     A set to fuse or to keep in free space is often small next to a Zbar or the free
     space, which hold every building of the town as a hole: an overlay would read them
     all. GEOS's rectangle clip is fast but may return an invalid polygon; b itself then."""
-    if shapely.get_num_coordinates(b) < 4 * WINDOW_MIN_VERTICES:
+    if a.is_empty or shapely.get_num_coordinates(b) < 4 * WINDOW_MIN_VERTICES:
         return b
     x0, y0, x1, y1 = a.bounds
     bx0, by0, bx1, by1 = b.bounds
@@ -210,12 +210,11 @@ def intersect_all(a: BaseGeometry, others: list[BaseGeometry]) -> BaseGeometry:
     fusion finds them equal: no overlay). The sets of a fleet are mostly one set cut in
     a few places (each UAV subtracts what its camera saw), and an overlay of two nearly
     equal sets spends its time on their shared edges. So the first set, s, is cut only
-    near where each b differs from it: c_b = (s within box W_b) minus b, the result is s
-    minus the union of the c_b. Each c_b lies outside b, so no point of the true
+    near where each b lacks part of it: c_b = (s within box W_b) minus b, the result is
+    s minus the union of the c_b. Each c_b lies outside b, so no point of the true
     intersection is removed, whatever the windows: the result holds it (outer). Where
-    W_b covers all of s minus b (the box is drawn around every vertex the two do not
-    share, and the edges at them), the result is the intersection itself. A b whose
-    window would be large is intersected in full.
+    W_b covers all of s minus b (see :func:`_window`), the result is the intersection
+    itself. A b whose window would be large is intersected in full.
     """
     sets: list[BaseGeometry] = []
     for g in (a, *others):

@@ -31,11 +31,14 @@ log = logging.getLogger(__name__)
 
 # A Zbar or Z_j with more vertices than this is outer-simplified by SIMPLIFY_TOL_M (it
 # then gains at most perimeter x tol of area; below the cap, sets are exact). Every set
-# is decoded, fused and encoded by every neighbour each step, so the cap sets the cost:
-# on paper-moving, 256 against 1500 halves the CPU and the log for 0.7 % more mean Phi.
-# With static targets sets only shrink, and their vertices grow only with what the
-# cameras cut out: there the larger cap keeps Zbar from ever growing in a 100-step run.
+# is decoded, fused and encoded by every neighbour each step, so the caps set the cost:
+# on paper-moving, 256 against 1500 halves the CPU and the log for 0.7 % more mean Phi;
+# a Z_j (a blob around one target) needs fewer: 128 cuts 15 % of the CPU of 24 UAVs on
+# a ring for 0.1 % more Phi on paper-moving. With static targets sets only shrink, and
+# their vertices grow only with what the cameras cut out: there the larger cap keeps
+# Zbar from ever growing in a 100-step run.
 MAX_SET_VERTICES = 256
+MAX_TARGET_VERTICES = 128
 MAX_SET_VERTICES_STATIC = 1500
 SIMPLIFY_TOL_M = 0.25
 WORLD_GONE_S = 3.0  # the world's token gone this long: the run is over for this UAV
@@ -54,7 +57,9 @@ class UavActor(Actor):
         free = scenario.free_space
         self.free = free
         self.motion = E.Motion(scenario.targets.max_speed_mps * scenario.period_s, scenario.targets.perturbation, free)
-        self.max_vertices = MAX_SET_VERTICES if self.motion.reach_m > 0 else MAX_SET_VERTICES_STATIC
+        moving = self.motion.reach_m > 0
+        self.max_vertices = MAX_SET_VERTICES if moving else MAX_SET_VERTICES_STATIC
+        self.max_target_vertices = MAX_TARGET_VERTICES if moving else MAX_SET_VERTICES_STATIC
         self.links = LinkModel(scenario.faults, scenario.seed)
         self.planner = make_planner(scenario, uav)
         self.neighbours = graph.neighbours(scenario.comms, scenario.uavs.count, uav)
@@ -296,7 +301,7 @@ class UavActor(Actor):
             links.append(Link(msg.uav, "delivered", k - msg.step))
         with self._timed("fuse"):
             fused = E.fuse(self.local, received)
-            fused = E.bound_complexity(fused, self.max_vertices, SIMPLIFY_TOL_M)
+            fused = E.bound_complexity(fused, self.max_vertices, SIMPLIFY_TOL_M, self.max_target_vertices)
         ctx = PlanContext(self.uav, k, self.pose, fused, tuple(self.known[j] for j in sorted(self.known)), self.scenario, self.sensor)
         with self._timed("plan"):
             plan = self.planner.plan(ctx)

@@ -198,6 +198,10 @@ def test_bound_complexity_is_outer():
     assert G.vertex_count(out.targets[0]) <= 200
     same = E.bound_complexity(est, max_vertices=10_000, tol_m=0.25)
     assert same.targets[0] is fine
+    # a tighter cap for the targets' sets than for Zbar
+    split = E.bound_complexity(est, max_vertices=10_000, tol_m=0.25, max_target_vertices=100)
+    assert split.undetected is est.undetected and split.targets[0].covers(fine)
+    assert G.vertex_count(split.targets[0]) <= 100
 
 
 # --- rule 4: what is subtracted as seen is no larger than what the world saw -----------

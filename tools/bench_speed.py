@@ -1,7 +1,7 @@
 """Speed and scale: realtime factor, start-up, phases, bytes, vertices, fleet sizes, long runs.
 
 ``setfleet bench speed`` runs the fleet as it ships (``setfleet run``, one OS process per
-UAV over Zenoh on loopback, the recorder writing log.mcap and recording.rrd live) and
+UAV over Zenoh on loopback, the recorder writing log.mcap, recording.rrd drawn from it after the run) and
 prints, in markdown (also written to ``OUT/speed.md``):
 
 - the realtime factor (steps x period / wall time of the stepping, from summary.json)
@@ -17,7 +17,7 @@ prints, in markdown (also written to ``OUT/speed.md``):
 - a scaling table for fleets of 3, 6, 12 and 24 UAVs: the 500 m town of paper-moving tiled
   (1x1, 2x1, 2x2, 3x3) so that the area per UAV stays about constant, 6 targets drawn per
   tile from the seed, with the realtime factor, resident memory per process, and the same
-  run with the in-process executor (one process, in-memory bus, same Rerun mapping) for
+  run with the in-process executor (one process, in-memory bus, recording.rrd drawn the same way) for
   the transport overhead (processes wall / in-process wall);
 - a long paper-moving run (1000 steps, in-process) showing that the cost per step stays
   flat in k (last 100 steps against steps 100-200) and the set vertex counts bounded;
@@ -596,8 +596,9 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
              f"{os.cpu_count()} CPUs; load average {load0[0]:.1f} at the start, {load1[0]:.1f} at the end; "
              f"bench took {bench_s:.0f} s{' (--quick)' if args.quick else ''}.")
     L.append("Realtime factor: steps x period / wall time of the stepping (summary.json). Processes: "
-             "`setfleet run` over Zenoh on loopback, the recorder writing log.mcap and recording.rrd live; in-process: "
-             "`setfleet run --executor inprocess` (one process, in-memory bus, same Rerun mapping).")
+             "`setfleet run` over Zenoh on loopback, the recorder writing log.mcap; in-process: "
+             "`setfleet run --executor inprocess` (one process, in-memory bus). Both draw recording.rrd from log.mcap once "
+             "the run is over: that is in the command's total, not in the stepping.")
 
     # -- paper runs --
     L.append("")
@@ -702,8 +703,8 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
     if rows:
         L.append(table(["scenario", "set"] + [f"k={k}" for k in header_steps] + ["max"], rows))
     L.append("")
-    L.append(f"Sets are capped at MAX_SET_VERTICES = {max_vertices} by outer simplification with moving targets, "
-             f"{_static_cap()} with static ones (agents/node.py).")
+    L.append(f"Sets are capped by outer simplification with moving targets at MAX_SET_VERTICES = {max_vertices} (Zbar) "
+             f"and MAX_TARGET_VERTICES = {_target_cap()} (Z_j), at {_static_cap()} with static ones (agents/node.py).")
 
     # -- scaling --
     srows = _rows_scaling(runs, scaled)
@@ -730,7 +731,8 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
     L.append("")
     L.append("With paper-moving's complete graph each UAV receives, decodes and fuses the estimate of every other "
              "UAV, so the work per step grows as the square of the fleet; with a ring, two neighbours each. "
-             "RSS counts the Zenoh shared-memory pools a process has mapped (16 MB per peer sending it large messages).")
+             "RSS is each process's peak resident set (Zenoh shared memory is off by default: each sender's pool was "
+             "mapped into every receiver).")
 
     # -- long run --
     if lr is not None:
@@ -834,3 +836,9 @@ def _static_cap() -> int:
     from agents.node import MAX_SET_VERTICES_STATIC
 
     return MAX_SET_VERTICES_STATIC
+
+
+def _target_cap() -> int:
+    from agents.node import MAX_TARGET_VERTICES
+
+    return MAX_TARGET_VERTICES
