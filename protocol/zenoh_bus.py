@@ -37,7 +37,10 @@ LEASE_MS = 3000  # a frozen or unreachable peer is declared dead after this
 # Zenoh orders data and liveliness on different priorities: a token's undeclaration can
 # overtake the last puts. A finished actor keeps its session this long before leaving.
 LINGER_S = 0.3
-TICK_S = 0.005  # how often an idle actor is told the time (realtime deadlines)
+TICK_S = 0.005  # how often an idle actor is told the time in realtime mode (deadlines)
+# In lockstep nothing waits on the clock but timeouts of seconds: a process that woke
+# every 5 ms for nothing cost a 24-UAV fleet about a tenth of its CPU.
+LOCKSTEP_TICK_S = 0.1
 
 
 @dataclass
@@ -159,6 +162,7 @@ class ZenohBus:
 
     def _loop(self) -> None:
         required = set(self.actor.required_peers()) | set(self.extra_required)
+        tick = TICK_S if getattr(self.actor, "wall_period_s", None) is not None else LOCKSTEP_TICK_S
         deadline = time.monotonic() + self.startup_timeout_s
         started = False
         held: list = []
@@ -193,7 +197,7 @@ class ZenohBus:
                 time.sleep(LINGER_S)
                 return
             try:
-                item = self.inbox.get(timeout=TICK_S)
+                item = self.inbox.get(timeout=tick)
             except queue.Empty:
                 if started:
                     self.actor.on_tick(time.time(), self)
