@@ -14,7 +14,7 @@ import zenoh
 from protocol.zenoh_bus import RUN_KEY_ENV, sign
 from tools.logdiff import differences
 from tools.mcaplog import iter_messages
-from helpers import SETFLEET, free_port, scenario_file
+from helpers import SETFLEET, free_port, scenario_file, wait_listening
 
 BOWTIE = {"type": "Polygon", "coordinates": [[[0, 0], [10, 10], [10, 0], [0, 10], [0, 0]]]}
 
@@ -52,6 +52,7 @@ def _fleet_with_intruder(tmp_path, intruder, key_env: str | None):
     p = subprocess.Popen(SETFLEET + ["run", str(sc), "--out", str(out), "--quiet", "--run-id", run_id,
                                      "--listen", f"tcp/127.0.0.1:{port}"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    wait_listening(port, p)
     conf = zenoh.Config()
     conf.insert_json5("mode", '"peer"')
     conf.insert_json5("scouting/multicast/enabled", "false")
@@ -61,7 +62,10 @@ def _fleet_with_intruder(tmp_path, intruder, key_env: str | None):
     with zenoh.open(conf) as session:
         started = threading.Event()
         sub = session.declare_subscriber(f"setfleet/{run_id}/uav/*/fused", lambda s: started.set())
-        assert started.wait(60), "the run never started"
+        deadline = time.monotonic() + 120
+        while not started.wait(0.1):
+            assert time.monotonic() < deadline, "no step within 120 s"
+            assert p.poll() is None, "the run ended before the intruder saw a step: " + p.stderr.read()
         while p.poll() is None:
             sent += intruder(session, run_id)
             time.sleep(0.05)
