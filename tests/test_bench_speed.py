@@ -45,3 +45,14 @@ def test_bench_speed_quick_makes_the_table_and_audits_clean(tmp_path):
     assert not re.search(r"\| (processes|inprocess) \| \d+ \| \d+ \| [1-9]", md), "a run with violations"
     assert (out / "scaling.png").stat().st_size > 1000
     assert (out / "runs" / "paper-static-proc-1" / "log.mcap").is_file()
+
+
+def test_vertex_peaks_compare_the_largest_counts_early_and_late():
+    from tools.bench_speed import vertex_peaks
+
+    counts = {k: (100 + k % 7, 50) for k in range(1000)}
+    counts[150] = (400, 60)  # a peak in steps 100-200
+    counts[950] = (380, 90)  # and a later one, for Z_j higher than any before
+    assert vertex_peaks(counts, 0) == (400, 380)
+    assert vertex_peaks(counts, 1) == (60, 90)
+    assert vertex_peaks({k: (1, 1) for k in range(299)}, 0) == (None, None)  # too short to say

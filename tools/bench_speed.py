@@ -418,6 +418,17 @@ def flat_ratio(xs: list[float], steps: int) -> tuple[float | None, float | None,
     return early, late, late / early if early > 0 else None
 
 
+def vertex_peaks(vertices: dict[int, tuple[int, int]], i: int) -> tuple[int | None, int | None]:
+    """The largest count of set i (0: Zbar, 1: Z_j) over steps 100-200 and over the last
+    100 steps. The caps trigger an outer simplification at a fixed tolerance, which can
+    leave more vertices than the cap (a town's buildings are all holes of Zbar): what must
+    hold is that the counts stop growing."""
+    ks = sorted(vertices)
+    if len(ks) < 300:
+        return None, None
+    return max(vertices[k][i] for k in ks[100:201]), max(vertices[k][i] for k in ks[-100:])
+
+
 # --- plots --------------------------------------------------------------------------------
 
 def plot_long(lr: LongRun, path: Path, max_vertices: int) -> None:
@@ -447,7 +458,8 @@ def plot_long(lr: LongRun, path: Path, max_vertices: int) -> None:
     ks = sorted(lr.vertices)
     b.plot(ks, [lr.vertices[s][0] for s in ks], label="Zbar (largest over UAVs)")
     b.plot(ks, [lr.vertices[s][1] for s in ks], label="Z_j (largest)")
-    b.axhline(max_vertices, color="k", ls="--", lw=1, label=f"MAX_SET_VERTICES = {max_vertices}")
+    b.axhline(max_vertices, color="k", ls="--", lw=1, label=f"Zbar cap: MAX_SET_VERTICES = {max_vertices}")
+    b.axhline(_target_cap(), color="0.5", ls=":", lw=1, label=f"Z_j cap: MAX_TARGET_VERTICES = {_target_cap()}")
     b.set_xlabel("step k")
     b.set_ylabel("vertices")
     b.legend(loc="lower right", fontsize=8)
@@ -703,8 +715,10 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
     if rows:
         L.append(table(["scenario", "set"] + [f"k={k}" for k in header_steps] + ["max"], rows))
     L.append("")
-    L.append(f"Sets are capped by outer simplification with moving targets at MAX_SET_VERTICES = {max_vertices} (Zbar) "
-             f"and MAX_TARGET_VERTICES = {_target_cap()} (Z_j), at {_static_cap()} with static ones (agents/node.py).")
+    L.append(f"A set with more vertices than its cap is outer-simplified at {_tolerance()} m (agents/node.py): with moving "
+             f"targets MAX_SET_VERTICES = {max_vertices} (Zbar) and MAX_TARGET_VERTICES = {_target_cap()} (Z_j), with static "
+             f"ones {_static_cap()}. The cap triggers the simplification; what is left can exceed it (every building is a hole "
+             "of Zbar, and a round Z_j keeps the vertices its curvature needs at that tolerance).")
 
     # -- scaling --
     srows = _rows_scaling(runs, scaled)
@@ -802,8 +816,11 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
         _, _, ratio = flat_ratio(lr.cpu, lr.steps)
         trows.append([f"cost per step flat: last 100 steps <= {TARGET_FLAT_RATIO:g} x steps 100-200 (CPU)", fmt(ratio, ".2f"),
                       _verdict(ratio, TARGET_FLAT_RATIO, False)])
-        vmax = max((max(v) for v in lr.vertices.values()), default=None)
-        trows.append([f"vertex counts bounded (<= MAX_SET_VERTICES = {max_vertices})", fmt(vmax, "d"), _verdict(vmax, max_vertices, False)])
+        for i, name in enumerate(("Zbar", "Z_j")):
+            early, late = vertex_peaks(lr.vertices, i)
+            trows.append([f"{name} vertices do not grow: largest in the last 100 steps <= {TARGET_FLAT_RATIO:g} x largest in steps 100-200",
+                          f"{fmt(late, 'd')} / {fmt(early, 'd')}",
+                          _verdict(late / early if early and late is not None else None, TARGET_FLAT_RATIO, False)])
     trows.append(["containment violations = 0", str(total_v), "met" if total_v == 0 and not missing else "MISSED"])
     L.append(table(["target", "measured", ""], trows))
     if args.quick:
@@ -836,6 +853,12 @@ def _static_cap() -> int:
     from agents.node import MAX_SET_VERTICES_STATIC
 
     return MAX_SET_VERTICES_STATIC
+
+
+def _tolerance() -> float:
+    from agents.node import SIMPLIFY_TOL_M
+
+    return SIMPLIFY_TOL_M
 
 
 def _target_cap() -> int:
