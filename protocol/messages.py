@@ -9,6 +9,7 @@ cause, is a :class:`ProtocolError`: a receiver counts it, logs it and drops the 
 
 from __future__ import annotations
 
+import hashlib
 import math
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
@@ -46,9 +47,9 @@ def encode_set(g: BaseGeometry) -> dict:
     raise ProtocolError(f"a set must be polygonal, got {g.geom_type}")
 
 
-def _fast_set(kind: str, coords: list) -> BaseGeometry | None:
-    """The set from its coordinates in one pass of C (all rings at once), or None when
-    anything is off: the caller then goes ring by ring, position by position, which
+def _fast_arrays(kind: str, coords: list) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The set's coordinates and ring and polygon offsets, read in one pass of C, or None
+    when anything is off: the caller then goes ring by ring, position by position, which
     names what is wrong (and closes an open ring, as Shapely does)."""
     flat: list = []
     ring_ends: list[int] = []
@@ -69,12 +70,50 @@ def _fast_set(kind: str, coords: list) -> BaseGeometry | None:
     if a.ndim != 2 or a.shape[1] not in (2, 3) or a.dtype.kind not in "fiu":
         return None
     a = np.ascontiguousarray(a[:, :2], dtype=np.float64)
-    ro = np.array([0, *ring_ends])
+    ro = np.array([0, *ring_ends], dtype=np.int64)
     if not np.isfinite(a).all() or not (a[ro[:-1]] == a[ro[1:] - 1]).all():
         return None
-    po = np.array([0, *poly_ends])
-    return shapely.from_ragged_array(shapely.GeometryType.MULTIPOLYGON, a, (ro, po, np.array([0, len(poly_ends)])))[0] \
-        if kind == "MultiPolygon" else shapely.from_ragged_array(shapely.GeometryType.POLYGON, a, (ro, po))[0]
+    return a, ro, np.array([0, *poly_ends], dtype=np.int64)
+
+
+def _from_arrays(kind: str, a: np.ndarray, ro: np.ndarray, po: np.ndarray) -> BaseGeometry:
+    if kind == "MultiPolygon":
+        return shapely.from_ragged_array(shapely.GeometryType.MULTIPOLYGON, a, (ro, po, np.array([0, len(po) - 1])))[0]
+    return shapely.from_ragged_array(shapely.GeometryType.POLYGON, a, (ro, po))[0]
+
+
+class _ValidSets:
+    """Sets already decoded and found valid, by their content (kind, coordinates, ring
+    and polygon offsets). On a complete graph most sets arrive many times a step: a
+    Z_j that no camera touched is the same in every UAV's estimate and fused message
+    (about 40 distinct among 360 sets a step with 24 UAVs), so building and checking it
+    once saves the rest. The key is a 16-byte BLAKE2b digest of all of it; the sets of
+    one step are what recur, so a few hundred entries suffice."""
+
+    def __init__(self, size: int = 512):
+        self.size = size
+        self._sets: dict[bytes, BaseGeometry] = {}
+
+    @staticmethod
+    def key(kind: str, a: np.ndarray, ro: np.ndarray, po: np.ndarray) -> bytes:
+        h = hashlib.blake2b(kind.encode(), digest_size=16)
+        for x in (ro, po, a):
+            h.update(x.tobytes())
+        return h.digest()
+
+    def get(self, key: bytes) -> BaseGeometry | None:
+        g = self._sets.pop(key, None)
+        if g is not None:
+            self._sets[key] = g  # most recently used last
+        return g
+
+    def put(self, key: bytes, g: BaseGeometry) -> None:
+        self._sets[key] = g
+        if len(self._sets) > self.size:
+            del self._sets[next(iter(self._sets))]
+
+
+_VALID = _ValidSets()
 
 
 def _ring(coords: Any, where: str) -> list[tuple[float, float]]:
@@ -103,16 +142,24 @@ def decode_set(obj: Any, where: str = "set", strict: bool = True) -> BaseGeometr
     coords = obj.get("coordinates")
     if not isinstance(coords, list):
         raise ProtocolError(f"{where}: coordinates must be a list")
-    g = None if strict or not coords else _fast_set(obj["type"], coords)
-    if g is None:
-        if obj["type"] == "Polygon":
-            g = _polygon(coords, where)
-        else:
-            g = MultiPolygon([_polygon(p, where) for p in coords]) if coords else MultiPolygon()
+    arrays = None if strict or not coords else _fast_arrays(obj["type"], coords)
+    key = None
+    if arrays is not None:
+        key = _VALID.key(obj["type"], *arrays)
+        seen = _VALID.get(key)
+        if seen is not None:
+            return seen
+        g = _from_arrays(obj["type"], *arrays)
+    elif obj["type"] == "Polygon":
+        g = _polygon(coords, where)
+    else:
+        g = MultiPolygon([_polygon(p, where) for p in coords]) if coords else MultiPolygon()
     if shapely.get_num_coordinates(g) > MAX_VERTICES:
         raise ProtocolError(f"{where}: more than {MAX_VERTICES} vertices")
     if not g.is_valid:
         raise ProtocolError(f"{where}: invalid polygon ({shapely.is_valid_reason(g)})")
+    if key is not None:
+        _VALID.put(key, g)
     return g
 
 

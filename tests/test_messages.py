@@ -234,6 +234,23 @@ def test_sets_travel_exactly():
     assert (shapely.get_coordinates(back) == shapely.get_coordinates(g)).all()
 
 
+def test_a_set_seen_before_is_the_same_set_and_a_bad_one_is_refused_every_time():
+    # Sets that recur (a fleet's Z_j, many times a step) are built and checked once.
+    e = estimate(undetected=HOLED, targets={0: HOLED, 2: MULTI})
+    first, again = Estimate.decode(e.encode()), Estimate.decode(e.encode())
+    assert again.undetected is first.undetected is first.targets[0]
+    assert first.undetected.equals(HOLED) and first.targets[2].equals(MULTI)
+    # The same coordinates split differently into rings, polygons or types are other sets.
+    ring = [[0, 0], [10, 0], [10, 10], [0, 10], [0, 0]]
+    as_polygon = decode_set({"type": "Polygon", "coordinates": [ring]}, strict=False)
+    as_multi = decode_set({"type": "MultiPolygon", "coordinates": [[ring]]}, strict=False)
+    assert as_polygon.geom_type == "Polygon" and as_multi.geom_type == "MultiPolygon"
+    bowtie = {"type": "Polygon", "coordinates": [[[0, 0], [10, 10], [10, 0], [0, 10], [0, 0]]]}
+    for _ in range(2):
+        with pytest.raises(ProtocolError, match="invalid polygon"):
+            decode_set(bowtie, strict=False)
+
+
 def test_integer_coordinates_and_3d_positions_decode():
     d = good()
     d["undetected"] = {"type": "Polygon", "coordinates": [[[0, 0, 5], [10, 0, 5], [10, 10, 5], [0, 0, 5]]]}
