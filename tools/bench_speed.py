@@ -44,6 +44,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from agents.node import MAX_SET_VERTICES, MAX_SET_VERTICES_STATIC, MAX_TARGET_VERTICES, SIMPLIFY_TOL_M
 from world.scenario import PLANNERS, Scenario, from_dict, load_scenario, with_overrides
 
 SETFLEET = [sys.executable, "-m", "tools.cli"]
@@ -459,7 +460,7 @@ def plot_long(lr: LongRun, path: Path, max_vertices: int) -> None:
     b.plot(ks, [lr.vertices[s][0] for s in ks], label="Zbar (largest over UAVs)")
     b.plot(ks, [lr.vertices[s][1] for s in ks], label="Z_j (largest)")
     b.axhline(max_vertices, color="k", ls="--", lw=1, label=f"Zbar cap: MAX_SET_VERTICES = {max_vertices}")
-    b.axhline(_target_cap(), color="0.5", ls=":", lw=1, label=f"Z_j cap: MAX_TARGET_VERTICES = {_target_cap()}")
+    b.axhline(MAX_TARGET_VERTICES, color="0.5", ls=":", lw=1, label=f"Z_j cap: MAX_TARGET_VERTICES = {MAX_TARGET_VERTICES}")
     b.set_xlabel("step k")
     b.set_ylabel("vertices")
     b.legend(loc="lower right", fontsize=8)
@@ -509,8 +510,6 @@ def plot_scaling(rows: list[dict], path: Path) -> None:
 
 def main(args) -> int:
     from tqdm import tqdm
-
-    from agents.node import MAX_SET_VERTICES
 
     quick = args.quick
     repeat = args.repeat if args.repeat is not None else (1 if quick else 3)
@@ -715,9 +714,9 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
     if rows:
         L.append(table(["scenario", "set"] + [f"k={k}" for k in header_steps] + ["max"], rows))
     L.append("")
-    L.append(f"A set with more vertices than its cap is outer-simplified at {_tolerance()} m (agents/node.py): with moving "
-             f"targets MAX_SET_VERTICES = {max_vertices} (Zbar) and MAX_TARGET_VERTICES = {_target_cap()} (Z_j), with static "
-             f"ones {_static_cap()}. The cap triggers the simplification; what is left can exceed it (every building is a hole "
+    L.append(f"A set with more vertices than its cap is outer-simplified at {SIMPLIFY_TOL_M} m (agents/node.py): with moving "
+             f"targets MAX_SET_VERTICES = {max_vertices} (Zbar) and MAX_TARGET_VERTICES = {MAX_TARGET_VERTICES} (Z_j), with static "
+             f"ones {MAX_SET_VERTICES_STATIC}. The cap triggers the simplification; what is left can exceed it (every building is a hole "
              "of Zbar, and a round Z_j keeps the vertices its curvature needs at that tolerance).")
 
     # -- scaling --
@@ -847,21 +846,3 @@ def _verdict(x, target, at_least: bool) -> str:
         return "not measured"
     ok = x >= target if at_least else x <= target
     return "met" if ok else "MISSED"
-
-
-def _static_cap() -> int:
-    from agents.node import MAX_SET_VERTICES_STATIC
-
-    return MAX_SET_VERTICES_STATIC
-
-
-def _tolerance() -> float:
-    from agents.node import SIMPLIFY_TOL_M
-
-    return SIMPLIFY_TOL_M
-
-
-def _target_cap() -> int:
-    from agents.node import MAX_TARGET_VERTICES
-
-    return MAX_TARGET_VERTICES
