@@ -432,7 +432,7 @@ def vertex_peaks(vertices: dict[int, tuple[int, int]], i: int) -> tuple[int | No
 
 # --- plots --------------------------------------------------------------------------------
 
-def plot_long(lr: LongRun, path: Path, max_vertices: int) -> None:
+def plot_long(lr: LongRun, path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -459,7 +459,7 @@ def plot_long(lr: LongRun, path: Path, max_vertices: int) -> None:
     ks = sorted(lr.vertices)
     b.plot(ks, [lr.vertices[s][0] for s in ks], label="Zbar (largest over UAVs)")
     b.plot(ks, [lr.vertices[s][1] for s in ks], label="Z_j (largest)")
-    b.axhline(max_vertices, color="k", ls="--", lw=1, label=f"Zbar cap: MAX_SET_VERTICES = {max_vertices}")
+    b.axhline(MAX_SET_VERTICES, color="k", ls="--", lw=1, label=f"Zbar cap: MAX_SET_VERTICES = {MAX_SET_VERTICES}")
     b.axhline(MAX_TARGET_VERTICES, color="0.5", ls=":", lw=1, label=f"Z_j cap: MAX_TARGET_VERTICES = {MAX_TARGET_VERTICES}")
     b.set_xlabel("step k")
     b.set_ylabel("vertices")
@@ -555,7 +555,7 @@ def main(args) -> int:
         bar.update(1)
     bar.close()
 
-    text = report(args, runs, papers, scaled, lr, repeat, fleets, MAX_SET_VERTICES, load0, time.perf_counter() - t_bench,
+    text = report(args, runs, papers, scaled, lr, repeat, fleets, load0, time.perf_counter() - t_bench,
                   plots)
     print(text)
     (out / "speed.md").write_text(text + "\n", encoding="utf-8")
@@ -597,7 +597,7 @@ def _rows_scaling(runs: dict[str, list[Run]], scaled: dict[str, Scenario]) -> li
     return rows
 
 
-def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: list[int], max_vertices: int,
+def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: list[int],
            load0, bench_s: float, plots: Path) -> str:
     load1 = os.getloadavg()
     L: list[str] = []
@@ -715,7 +715,7 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
         L.append(table(["scenario", "set"] + [f"k={k}" for k in header_steps] + ["max"], rows))
     L.append("")
     L.append(f"A set with more vertices than its cap is outer-simplified at {SIMPLIFY_TOL_M} m (agents/node.py): with moving "
-             f"targets MAX_SET_VERTICES = {max_vertices} (Zbar) and MAX_TARGET_VERTICES = {MAX_TARGET_VERTICES} (Z_j), with static "
+             f"targets MAX_SET_VERTICES = {MAX_SET_VERTICES} (Zbar) and MAX_TARGET_VERTICES = {MAX_TARGET_VERTICES} (Z_j), with static "
              f"ones {MAX_SET_VERTICES_STATIC}. The cap triggers the simplification; what is left can exceed it (every building is a hole "
              "of Zbar, and a round Z_j keeps the vertices its curvature needs at that tolerance).")
 
@@ -830,7 +830,7 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
     try:
         plot_scaling(srows, plots / "scaling.png")
         if lr is not None:
-            plot_long(lr, plots / "cost_per_step.png", max_vertices)
+            plot_long(lr, plots / "cost_per_step.png")
     except Exception as exc:  # a plot must not lose the table
         L.append(f"(plotting failed: {exc})")
     return "\n".join(L)
