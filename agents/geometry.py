@@ -3,12 +3,21 @@
 Every function here returns a set that contains the exact result: arcs are
 circumscribed, boxes are swept exactly, and a small margin absorbs floating-point
 rounding of the overlay. The estimator uses nothing else to change a set.
+
+GEOS returns, very rarely, an invalid polygon from an overlay or a buffer (a hole of
+1e-15 m2 nested in another, from nearly coincident edges): a neighbour would refuse the
+set and its information would be lost. Every result is checked, and an invalid one
+is redone with an operand moved by the rounding margin in the outer direction, else
+replaced by an operand that holds the exact result. Either way the set stays outer;
+``REPAIRS`` counts what was redone.
 """
 
 from __future__ import annotations
 
 import hashlib
+import logging
 import math
+from collections import Counter
 
 import numpy as np
 import shapely
@@ -20,6 +29,17 @@ from shapely.geometry.base import BaseGeometry, BaseMultipartGeometry
 EPS_M = 1e-6
 QUAD_SEGS = 8
 EMPTY = MultiPolygon()
+
+log = logging.getLogger(__name__)
+REPAIRS: Counter[str] = Counter()  # operation -> invalid GEOS results redone
+
+
+def _valid(g: BaseGeometry, op: str) -> bool:
+    if g.is_valid:
+        return True
+    REPAIRS[op] += 1
+    log.warning("%s: GEOS returned an invalid polygon (%s); redone outer", op, shapely.is_valid_reason(g))
+    return False
 
 
 def polygonal(g: BaseGeometry) -> BaseGeometry:
@@ -49,7 +69,14 @@ def dilate_disk(g: BaseGeometry, r: float) -> BaseGeometry:
     if r <= 0 or g.is_empty:
         return g
     rr = r / math.cos(math.pi / (2 * QUAD_SEGS)) + EPS_M
-    return polygonal(g.buffer(rr, quad_segs=QUAD_SEGS))
+    out = polygonal(g.buffer(rr, quad_segs=QUAD_SEGS))
+    if _valid(out, "dilate_disk"):
+        return out
+    out = polygonal(g.buffer(rr + EPS_M, quad_segs=QUAD_SEGS))
+    if _valid(out, "dilate_disk again"):
+        return out
+    # The buffer of a convex polygon is convex, so valid; it holds g's buffer.
+    return polygonal(shapely.convex_hull(g).buffer(rr, quad_segs=QUAD_SEGS))
 
 
 def _curves(g: BaseGeometry) -> list[np.ndarray]:
@@ -85,7 +112,10 @@ def dilate_box(g: BaseGeometry, r: float) -> BaseGeometry:
         a, b = c[:-1], c[1:]
         pts = np.concatenate([a[:, None, :] + corners, b[:, None, :] + corners], axis=1)  # (n, 8, 2)
         hulls.extend(shapely.convex_hull(shapely.multipoints(pts)))
-    return polygonal(shapely.union_all([g, *hulls]))
+    out = polygonal(shapely.union_all([g, *hulls]))
+    if _valid(out, "dilate_box"):
+        return out
+    return dilate_disk(g, r * math.sqrt(2))  # the square lies in the disk through its corners
 
 
 def measurement_box(y: tuple[float, float], w: tuple[float, float]) -> Polygon:
@@ -102,7 +132,8 @@ def erode(g: BaseGeometry, margin: float) -> BaseGeometry:
     """A subset of g: what may safely be subtracted as 'seen and empty'."""
     if g.is_empty:
         return EMPTY
-    return polygonal(g.buffer(-margin, join_style="mitre"))
+    out = polygonal(g.buffer(-margin, join_style="mitre"))
+    return out if _valid(out, "erode") else EMPTY  # nothing is always a subset
 
 
 def _apart(a: BaseGeometry, b: BaseGeometry) -> bool:
@@ -124,7 +155,13 @@ def intersect(a: BaseGeometry, b: BaseGeometry) -> BaseGeometry:
         return EMPTY
     if shapely.equals_exact(a, b, tolerance=0.0):
         return a
-    return polygonal(a.intersection(b))
+    out = polygonal(a.intersection(b))
+    if _valid(out, "intersect"):
+        return out
+    out = polygonal(a.intersection(dilate_disk(b, EPS_M)))
+    if _valid(out, "intersect again"):
+        return out
+    return min((a, b), key=lambda g: g.area)  # each holds the intersection
 
 
 # intersect_all: a window is worth it when the sets share most of their vertices.
@@ -247,10 +284,10 @@ def intersect_all(a: BaseGeometry, others: list[BaseGeometry]) -> BaseGeometry:
     for b in full:
         out = intersect(out, near(b, out))
     if cuts and not out.is_empty:
-        cut = subtract(out, shapely.union_all(cuts))
         # The cuts share edges with the set they come from; on rare near-coincident
         # edges GEOS returns an invalid polygon (nested holes). The plain overlay then.
-        if cut.is_valid:
+        cut = polygonal(out.difference(shapely.union_all(cuts)))
+        if _valid(cut, "intersect_all"):
             return cut
         for b in rest:
             if not any(b is f for f in full):
@@ -261,7 +298,13 @@ def intersect_all(a: BaseGeometry, others: list[BaseGeometry]) -> BaseGeometry:
 def subtract(a: BaseGeometry, b: BaseGeometry) -> BaseGeometry:
     if a.is_empty or b.is_empty or _apart(a, b):
         return a
-    return polygonal(a.difference(b))
+    out = polygonal(a.difference(b))
+    if _valid(out, "subtract"):
+        return out
+    out = polygonal(a.difference(erode(b, EPS_M)))
+    if _valid(out, "subtract again"):
+        return out
+    return a
 
 
 def outer_simplify(g: BaseGeometry, tol: float) -> BaseGeometry:
@@ -274,7 +317,8 @@ def outer_simplify(g: BaseGeometry, tol: float) -> BaseGeometry:
     if g.is_empty or tol <= 0:
         return g
     s = polygonal(shapely.simplify(g, tol, preserve_topology=True))
-    return polygonal(s.buffer(tol * (1 + 1e-6) + EPS_M, join_style="mitre", mitre_limit=2.0))
+    out = polygonal(s.buffer(tol * (1 + 1e-6) + EPS_M, join_style="mitre", mitre_limit=2.0))
+    return out if _valid(out, "outer_simplify") else g
 
 
 def vertex_count(g: BaseGeometry) -> int:

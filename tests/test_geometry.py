@@ -7,7 +7,9 @@ test showing that the naive operation breaks it, so the rule is not vacuous.
 
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -392,3 +394,32 @@ def test_near_keeps_all_of_b_that_a_can_meet():
         assert G.vertex_count(c) < G.vertex_count(town)
         assert a.intersection(c).symmetric_difference(a.intersection(town)).area < 1e-6
     assert G.near(box(0, 0, 1, 1), town).equals(box(0, 0, 1, 1))  # small already: as it is
+
+
+# --- GEOS's rare invalid results (agents.geometry._valid) --------------------------------
+
+DATA = Path(__file__).parent / "data"
+
+
+def test_an_invalid_overlay_is_redone_outer():
+    """A Zbar minus a camera's footprint, from a random scenario: GEOS returns the plain
+    difference with a hole nested in another hole, which every neighbour would refuse.
+    subtract returns a valid set that still holds all of the exact difference."""
+    d = json.loads((DATA / "nested_holes.json").read_text())
+    zbar, fov = shapely.from_wkb(d["zbar_wkb"]), shapely.from_wkb(d["fov_wkb"])
+    assert zbar.is_valid and fov.is_valid
+    raw = zbar.difference(fov)
+    before = G.REPAIRS["subtract"]
+    out = G.subtract(zbar, fov)
+    assert out.is_valid
+    assert G.REPAIRS["subtract"] == before + (not raw.is_valid)
+    # Outer: every point of zbar outside fov is in out, densely where the nested hole is
+    # and all over; and out takes nothing outside zbar, nor (but for the margin) in fov.
+    rng = np.random.default_rng(0)
+    x0, y0, x1, y1 = zbar.bounds
+    pts = np.vstack([rng.uniform((x0, y0), (x1, y1), size=(20000, 2)),
+                     rng.uniform((29.0, 212.1), (29.8, 212.9), size=(20000, 2))])
+    exact = shapely.covers(zbar, shapely.points(pts)) & ~shapely.intersects(fov, shapely.points(pts))
+    assert covered(out, pts[exact]).all()
+    assert out.difference(zbar).area < 1e-9
+    assert out.intersection(fov).area < 1e-3
