@@ -12,6 +12,7 @@ import time
 import zenoh
 
 from protocol.zenoh_bus import RUN_KEY_ENV, sign
+from tools.audit import audit
 from tools.logdiff import differences
 from tools.mcaplog import iter_messages
 from helpers import SETFLEET, free_port, scenario_file, wait_listening
@@ -96,6 +97,9 @@ def test_malformed_payloads_are_counted_and_change_nothing(tmp_path):
     assert sum(s["rejected"].values()) >= len(bad)
     assert s["containment"]["violations"] == 0
     assert differences(out / "log.mcap", clean / "log.mcap") == []  # no set touched, the log clean
+    rep = audit(out / "log.mcap")  # the recorder's refusals, as the log keeps them
+    assert sum(rep.rejected.values()) > 0 and "rejected   by the recorder" in rep.text()
+    assert audit(clean / "log.mcap").rejected == {}
 
 
 def test_an_outsider_copying_a_uav_is_refused(tmp_path):

@@ -5,23 +5,32 @@ Hypothesis draws small worlds: an area of random size and place, 1-3 convex buil
 or moving, a disk or box perturbation, a noise box whose draws land on its corners a
 third of the time, a random graph and range, drops, delays, partitions and kills. Each one runs in the in-process
 executor and its log must audit clean: every true target in every set of every UAV at
-every step, Phi as published.
+every step, Phi as published, and no message refused by the recorder (a UAV's own set
+refused would go unchecked).
+
+The examples are drawn from a fixed seed (``derandomize``), so a run of the suite is the
+same on every machine. To search further, draw that many new ones at random:
+``SETFLEET_EXPLORE=2000 .venv/bin/python -m pytest tests/test_property.py``.
 """
 
 from __future__ import annotations
 
 import math
+import os
 import tempfile
 from pathlib import Path
 
 import numpy as np
-from hypothesis import HealthCheck, assume, given, note, settings
+from hypothesis import HealthCheck, assume, example, given, note, settings
 from hypothesis import strategies as st
 from shapely.geometry import MultiPoint, Point
 
 from tools.audit import audit
 from tools.inprocess import run_inprocess
-from world.scenario import ScenarioError, from_dict
+from world.scenario import ScenarioError, from_dict, load_scenario
+
+DATA = Path(__file__).parent / "data"
+EXPLORE = int(os.environ.get("SETFLEET_EXPLORE", "0"))
 
 
 def _building(rng: np.random.Generator, bounds, altitude: float) -> dict:
@@ -129,13 +138,17 @@ def scenarios(draw):
     return sc
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+@settings(max_examples=EXPLORE or 100, derandomize=not EXPLORE, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
 @given(scenarios())
+# Found by a random search: GEOS made a Zbar minus a camera's footprint with nested holes.
+@example(load_scenario(DATA / "nested_holes.toml"))
 def test_truth_stays_in_every_set(sc):
     note(sc.to_toml())
     with tempfile.TemporaryDirectory() as d:
         res = run_inprocess(sc, Path(d))
         rep = audit(res.log_path)
     assert rep.checks > 0
+    assert rep.complete, rep.text()  # a set refused can stall the fleet: every step must be there
     assert not rep.breaches, rep.breaches[:5]
     assert not rep.violations, rep.text()
+    assert not rep.rejected, rep.text()

@@ -4,6 +4,10 @@ For every UAV's estimate and fused sets at every step, every true target must li
 its set (Z_j when detected, Zbar otherwise). Phi_k is recomputed from the sets and
 compared with what each UAV published; the first step at which every target is in some
 UAV's D is found. Nothing from the run but the log is used.
+
+The recorder's refusals (its ``rejections`` metadata) are reported too: a message it
+refused is not in the log, so its sets go unchecked. In a run without intruders there
+should be none.
 """
 
 from __future__ import annotations
@@ -17,7 +21,7 @@ import shapely
 from mcap.exceptions import McapError
 
 from protocol.messages import Detections, Estimate, Fused, ProtocolError, Truth, decode_for_key
-from tools.mcaplog import SCENARIO_METADATA, iter_messages, read_metadata
+from tools.mcaplog import REJECTIONS_METADATA, SCENARIO_METADATA, iter_messages, read_metadata
 from world.scenario import ScenarioError, parse_scenario
 
 PHI_REL_TOL = 1e-6
@@ -52,6 +56,7 @@ class AuditReport:
     served: set = field(default_factory=set)  # (uav, step) with detections
     fused_at: set = field(default_factory=set)  # (uav, step) with fused sets
     unfinished: list[tuple[int, int]] = field(default_factory=list)  # (uav, step) served, never fused
+    rejected: dict[str, int] = field(default_factory=dict)  # kind -> messages the recorder refused
 
     @property
     def complete(self) -> bool:
@@ -72,6 +77,9 @@ class AuditReport:
             f"messages   " + ", ".join(f"{k} {v}" for k, v in sorted(self.messages.items())),
             f"contain    {self.checks} checks, {len(self.violations)} violations",
         ]
+        if self.rejected:
+            lines.append("rejected   by the recorder, so not checked: "
+                         + ", ".join(f"{k} {v}" for k, v in sorted(self.rejected.items())))
         if self.unfinished:
             # Not a breach: a UAV back from a freeze abandons the step it was stopped in.
             lines.append(f"note       served but never fused (uav, step): {self.unfinished[:10]}")
@@ -108,6 +116,9 @@ def audit(path: str | Path) -> AuditReport:
     except ScenarioError as exc:
         rep.breaches.append(f"scenario metadata: {exc}")
         return rep
+    for kind, n in meta.get(REJECTIONS_METADATA, {}).items():
+        if n.isdigit() and int(n) > 0:
+            rep.rejected[kind] = int(n)
     rep.scenario_name, rep.steps, rep.uavs, rep.targets = sc.name, sc.steps, sc.uavs.count, sc.targets.count
     rep.alpha = sc.planner.alpha
     rep.phi = [None] * sc.steps
