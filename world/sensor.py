@@ -26,6 +26,7 @@ from world.scenario import Obstacle, Scenario
 # A vertex this close (relative) to the UAV's altitude, or above it, projects to
 # infinity: the shadow is then bounded from outside by the cone of the footprint.
 _TALL_REL = 1e-6
+SHADOW_MARGIN_M = 1e-6
 
 
 @dataclass(frozen=True)
@@ -144,8 +145,15 @@ class SensorModel:
         fp = _polygonal(self.footprint(x, y, z, heading).intersection(self.area))
         shadows = self.shadows(x, y, z, heading)
         if not shadows or fp.is_empty:
-            return fp
-        return _polygonal(fp.difference(shapely.union_all(shadows)))
+            return fp if fp.is_valid else MultiPolygon()
+        out = _polygonal(fp.difference(shapely.union_all(shadows)))
+        if out.is_valid:
+            return out
+        # GEOS returns, very rarely, an invalid polygon from nearly coincident edges. The
+        # world detects with this FoV and the agents subtract it, so a smaller one is
+        # safe: the shadows grown by a micrometre, else nothing seen this step.
+        out = _polygonal(fp.difference(shapely.union_all(shadows).buffer(SHADOW_MARGIN_M, join_style="mitre")))
+        return out if out.is_valid else MultiPolygon()
 
 
 def _polygonal(g: BaseGeometry) -> BaseGeometry:
