@@ -5,11 +5,11 @@ circumscribed, boxes are swept exactly, and a small margin absorbs floating-poin
 rounding of the overlay. The estimator uses nothing else to change a set.
 
 GEOS returns, very rarely, an invalid polygon from an overlay or a buffer (a hole of
-1e-15 m2 nested in another, from nearly coincident edges): a neighbour would refuse the
-set and its information would be lost. Every result is checked, and an invalid one
-is redone with an operand moved by the rounding margin in the outer direction, else
-replaced by an operand that holds the exact result. Either way the set stays outer;
-``REPAIRS`` counts what was redone.
+1e-15 m2 nested in another, from nearly coincident edges), and may raise on one: a
+neighbour would refuse the set, or the UAV would stop. Every result is checked, and a
+failed one is redone with an operand moved by the rounding margin in the outer
+direction, else replaced by an operand that holds the exact result. Either way the set
+stays outer; ``REPAIRS`` counts what was redone.
 """
 
 from __future__ import annotations
@@ -31,15 +31,22 @@ QUAD_SEGS = 8
 EMPTY = MultiPolygon()
 
 log = logging.getLogger(__name__)
-REPAIRS: Counter[str] = Counter()  # operation -> invalid GEOS results redone
+REPAIRS: Counter[str] = Counter()  # operation -> GEOS results redone
 
 
-def _valid(g: BaseGeometry, op: str) -> bool:
-    if g.is_valid:
-        return True
+def _geos(op: str, f, *args, **kwargs) -> BaseGeometry | None:
+    """The areal part of f(*args), or None when GEOS failed: it raised, or returned an
+    invalid polygon (counted and logged)."""
+    try:
+        out = polygonal(f(*args, **kwargs))
+        if out.is_valid:
+            return out
+        why = shapely.is_valid_reason(out)
+    except shapely.errors.GEOSException as exc:
+        why = str(exc)
     REPAIRS[op] += 1
-    log.warning("%s: GEOS returned an invalid polygon (%s); redone outer", op, shapely.is_valid_reason(g))
-    return False
+    log.warning("%s: GEOS failed (%s); redone outer", op, why)
+    return None
 
 
 def polygonal(g: BaseGeometry) -> BaseGeometry:
@@ -69,12 +76,10 @@ def dilate_disk(g: BaseGeometry, r: float) -> BaseGeometry:
     if r <= 0 or g.is_empty:
         return g
     rr = r / math.cos(math.pi / (2 * QUAD_SEGS)) + EPS_M
-    out = polygonal(g.buffer(rr, quad_segs=QUAD_SEGS))
-    if _valid(out, "dilate_disk"):
-        return out
-    out = polygonal(g.buffer(rr + EPS_M, quad_segs=QUAD_SEGS))
-    if _valid(out, "dilate_disk again"):
-        return out
+    for op, d in (("dilate_disk", rr), ("dilate_disk again", rr + EPS_M)):
+        out = _geos(op, shapely.buffer, g, d, quad_segs=QUAD_SEGS)
+        if out is not None:
+            return out
     # The buffer of a convex polygon is convex, so valid; it holds g's buffer.
     return polygonal(shapely.convex_hull(g).buffer(rr, quad_segs=QUAD_SEGS))
 
@@ -112,8 +117,8 @@ def dilate_box(g: BaseGeometry, r: float) -> BaseGeometry:
         a, b = c[:-1], c[1:]
         pts = np.concatenate([a[:, None, :] + corners, b[:, None, :] + corners], axis=1)  # (n, 8, 2)
         hulls.extend(shapely.convex_hull(shapely.multipoints(pts)))
-    out = polygonal(shapely.union_all([g, *hulls]))
-    if _valid(out, "dilate_box"):
+    out = _geos("dilate_box", shapely.union_all, [g, *hulls])
+    if out is not None:
         return out
     return dilate_disk(g, r * math.sqrt(2))  # the square lies in the disk through its corners
 
@@ -132,8 +137,8 @@ def erode(g: BaseGeometry, margin: float) -> BaseGeometry:
     """A subset of g: what may safely be subtracted as 'seen and empty'."""
     if g.is_empty:
         return EMPTY
-    out = polygonal(g.buffer(-margin, join_style="mitre"))
-    return out if _valid(out, "erode") else EMPTY  # nothing is always a subset
+    out = _geos("erode", shapely.buffer, g, -margin, join_style="mitre")
+    return EMPTY if out is None else out  # nothing is always a subset
 
 
 def _apart(a: BaseGeometry, b: BaseGeometry) -> bool:
@@ -155,13 +160,12 @@ def intersect(a: BaseGeometry, b: BaseGeometry) -> BaseGeometry:
         return EMPTY
     if shapely.equals_exact(a, b, tolerance=0.0):
         return a
-    out = polygonal(a.intersection(b))
-    if _valid(out, "intersect"):
-        return out
-    out = polygonal(a.intersection(dilate_disk(b, EPS_M)))
-    if _valid(out, "intersect again"):
-        return out
-    return min((a, b), key=lambda g: g.area)  # each holds the intersection
+    out = _geos("intersect", shapely.intersection, a, b)
+    if out is None:
+        out = _geos("intersect again", shapely.intersection, a, dilate_disk(b, EPS_M))
+    if out is None:  # each operand holds a ∩ b: the smaller valid one
+        out = min((a, b), key=lambda g: (not g.is_valid, g.area))
+    return out
 
 
 # intersect_all: a window is worth it when the sets share most of their vertices.
@@ -230,8 +234,8 @@ def near(b: BaseGeometry, a: BaseGeometry) -> BaseGeometry:
     if x0 <= bx0 and y0 <= by0 and x1 >= bx1 and y1 >= by1:
         return b
     m = WINDOW_MARGIN_M
-    c = polygonal(shapely.clip_by_rect(b, x0 - m, y0 - m, x1 + m, y1 + m))
-    return c if c.is_valid else b
+    c = _geos("near", shapely.clip_by_rect, b, x0 - m, y0 - m, x1 + m, y1 + m)
+    return b if c is None else c
 
 
 def _order_key(g: BaseGeometry) -> tuple[int, bytes]:
@@ -286,8 +290,8 @@ def intersect_all(a: BaseGeometry, others: list[BaseGeometry]) -> BaseGeometry:
     if cuts and not out.is_empty:
         # The cuts share edges with the set they come from; on rare near-coincident
         # edges GEOS returns an invalid polygon (nested holes). The plain overlay then.
-        cut = polygonal(out.difference(shapely.union_all(cuts)))
-        if _valid(cut, "intersect_all"):
+        cut = _geos("intersect_all", shapely.difference, out, shapely.union_all(cuts))
+        if cut is not None:
             return cut
         for b in rest:
             if not any(b is f for f in full):
@@ -298,13 +302,10 @@ def intersect_all(a: BaseGeometry, others: list[BaseGeometry]) -> BaseGeometry:
 def subtract(a: BaseGeometry, b: BaseGeometry) -> BaseGeometry:
     if a.is_empty or b.is_empty or _apart(a, b):
         return a
-    out = polygonal(a.difference(b))
-    if _valid(out, "subtract"):
-        return out
-    out = polygonal(a.difference(erode(b, EPS_M)))
-    if _valid(out, "subtract again"):
-        return out
-    return a
+    out = _geos("subtract", shapely.difference, a, b)
+    if out is None:
+        out = _geos("subtract again", shapely.difference, a, erode(b, EPS_M))
+    return a if out is None else out
 
 
 def outer_simplify(g: BaseGeometry, tol: float) -> BaseGeometry:
@@ -316,9 +317,11 @@ def outer_simplify(g: BaseGeometry, tol: float) -> BaseGeometry:
     """
     if g.is_empty or tol <= 0:
         return g
-    s = polygonal(shapely.simplify(g, tol, preserve_topology=True))
-    out = polygonal(s.buffer(tol * (1 + 1e-6) + EPS_M, join_style="mitre", mitre_limit=2.0))
-    return out if _valid(out, "outer_simplify") else g
+    s = _geos("simplify", shapely.simplify, g, tol, preserve_topology=True)
+    if s is None:
+        return g
+    out = _geos("outer_simplify", shapely.buffer, s, tol * (1 + 1e-6) + EPS_M, join_style="mitre", mitre_limit=2.0)
+    return g if out is None else out
 
 
 def vertex_count(g: BaseGeometry) -> int:

@@ -423,3 +423,15 @@ def test_an_invalid_overlay_is_redone_outer():
     assert covered(out, pts[exact]).all()
     assert out.difference(zbar).area < 1e-9
     assert out.intersection(fov).area < 1e-3
+
+
+def test_an_overlay_that_raises_is_redone_and_never_raises():
+    """GEOS raises on a bow tie (an invalid polygon, which no decoded set can be): the
+    operation counts it and returns an operand that holds the exact result."""
+    bow = Polygon([(0, 0), (10, 10), (10, 0), (0, 10)])
+    with pytest.raises(shapely.errors.GEOSException):
+        shapely.intersection(bow, box(2, 2, 8, 8))
+    before = sum(G.REPAIRS.values())
+    assert G.intersect(bow, box(2, 2, 8, 8)).equals(box(2, 2, 8, 8))  # the valid operand
+    assert G.subtract(bow, box(2, 2, 8, 8)) is bow
+    assert sum(G.REPAIRS.values()) == before + 4  # each tried twice
