@@ -290,7 +290,7 @@ def intersect_all(a: BaseGeometry, others: list[BaseGeometry]) -> BaseGeometry:
     if cuts and not out.is_empty:
         # The cuts share edges with the set they come from; on rare near-coincident
         # edges GEOS returns an invalid polygon (nested holes). The plain overlay then.
-        cut = _geos("intersect_all", shapely.difference, out, shapely.union_all(cuts))
+        cut = _geos("intersect_all", lambda: shapely.difference(out, shapely.union_all(cuts)))
         if cut is not None:
             return cut
         for b in rest:

@@ -142,18 +142,28 @@ class SensorModel:
         Always polygonal (a Polygon, a MultiPolygon or empty): a footprint that only
         touches the area, along an edge or at a corner, sees nothing.
         """
-        fp = _polygonal(self.footprint(x, y, z, heading).intersection(self.area))
+        # GEOS returns, very rarely, an invalid polygon from nearly coincident edges (or
+        # raises). The world detects with this FoV and the agents subtract it, so a
+        # smaller one is safe: the shadows grown by a micrometre, else nothing seen.
+        fp = _valid_or_none(lambda: self.footprint(x, y, z, heading).intersection(self.area))
+        if fp is None:
+            return MultiPolygon()
         shadows = self.shadows(x, y, z, heading)
         if not shadows or fp.is_empty:
-            return fp if fp.is_valid else MultiPolygon()
-        out = _polygonal(fp.difference(shapely.union_all(shadows)))
-        if out.is_valid:
-            return out
-        # GEOS returns, very rarely, an invalid polygon from nearly coincident edges. The
-        # world detects with this FoV and the agents subtract it, so a smaller one is
-        # safe: the shadows grown by a micrometre, else nothing seen this step.
-        out = _polygonal(fp.difference(shapely.union_all(shadows).buffer(SHADOW_MARGIN_M, join_style="mitre")))
-        return out if out.is_valid else MultiPolygon()
+            return fp
+        out = _valid_or_none(lambda: fp.difference(shapely.union_all(shadows)))
+        if out is None:
+            out = _valid_or_none(lambda: fp.difference(shapely.buffer(shapely.union_all(shadows), SHADOW_MARGIN_M,
+                                                                      join_style="mitre")))
+        return MultiPolygon() if out is None else out
+
+
+def _valid_or_none(f) -> BaseGeometry | None:
+    try:
+        g = _polygonal(f())
+    except shapely.errors.GEOSException:
+        return None
+    return g if g.is_valid else None
 
 
 def _polygonal(g: BaseGeometry) -> BaseGeometry:
