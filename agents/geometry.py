@@ -45,7 +45,8 @@ def _geos(op: str, f, *args, **kwargs) -> BaseGeometry | None:
     except shapely.errors.GEOSException as exc:
         why = str(exc)
     REPAIRS[op] += 1
-    log.warning("%s: GEOS failed (%s); redone outer", op, why)
+    # Not a fault of the run: the result stays outer, and the run's summary counts these.
+    log.info("%s: GEOS failed (%s); redone outer", op, why)
     return None
 
 

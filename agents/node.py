@@ -104,7 +104,9 @@ class UavActor(Actor):
             self.timings[phase].append(time.perf_counter() - t)
 
     def stats(self) -> dict:
-        return {"timings": {k: v for k, v in self.timings.items()}, "resyncs": self.resyncs, "skipped": self.skipped}
+        # REPAIRS is per process: in a processes run, this UAV's.
+        return {"timings": {k: v for k, v in self.timings.items()}, "resyncs": self.resyncs, "skipped": self.skipped,
+                "repairs": dict(G.REPAIRS)}
 
     # --- actor interface ------------------------------------------------------------
     def subscriptions(self) -> list[str]:

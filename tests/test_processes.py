@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 
 import pytest
+import shapely
 import zenoh
 from mcap.reader import make_reader
 
@@ -20,6 +21,7 @@ from tools.mcaplog import iter_messages
 from tools.rerun_map import read_rrd
 from tools.salvage import salvage
 from helpers import SETFLEET, free_port, run, scenario_file, steps_in, summary
+
 
 def test_processes_and_inprocess_give_the_same_messages(tmp_path):
     sc = scenario_file(tmp_path, "paper-moving", steps=40)
@@ -43,6 +45,25 @@ def test_processes_and_inprocess_give_the_same_messages(tmp_path):
         rec = read_rrd(d / "recording.rrd")
         assert rec.steps == set(range(40))
         assert {f"/uav/{i}/zbar" for i in range(3)} | {"/fleet/zbar"} <= set(rec.at)
+
+
+def test_a_set_geos_gets_wrong_is_redone_and_every_uav_takes_it(tmp_path):
+    """The random town where GEOS made a Zbar with nested holes (tests/data): as
+    processes, no message is refused, the run completes and equals the in-process one,
+    and both summaries count the repair."""
+    data = Path(__file__).parent / "data"
+    pair = json.loads((data / "nested_holes.json").read_text())
+    geos_fails = not shapely.from_wkb(pair["zbar_wkb"]).difference(shapely.from_wkb(pair["fov_wkb"])).is_valid
+    a, b = tmp_path / "proc", tmp_path / "inproc"
+    for out, extra in ((a, []), (b, ["--executor", "inprocess"])):
+        r = run(["run", str(data / "nested_holes.toml"), "--out", str(out), "--quiet", "--no-rrd", *extra])
+        assert r.returncode == 0, r.stderr
+        s = summary(out)
+        assert s["rejected"] == {} and s["containment"]["violations"] == 0
+        assert (s["geometry_repairs"].get("subtract", 0) >= 1) == geos_fails
+        rep = audit(out / "log.mcap")
+        assert rep.ok and rep.complete and rep.rejected == {}
+    assert differences(a / "log.mcap", b / "log.mcap") == []
 
 
 def test_no_rrd_writes_none_and_removes_a_stale_one(tmp_path):

@@ -69,7 +69,7 @@ def cmd_run(args) -> int:
             if mapper is not None:
                 mapper.close()
         extra = {"executor": "inprocess", "messages_published": res.published, "messages_recorded": res.recorded,
-                 "rejected": res.rejected}
+                 "rejected": res.rejected, "geometry_repairs": res.repairs}
         wall = res.wall_s
     else:
         from tools.supervisor import SupervisorError, run_processes
@@ -80,7 +80,8 @@ def cmd_run(args) -> int:
             print(f"setfleet run: {exc}", file=sys.stderr)
             return 1
         extra = {"executor": "processes", "messages_published": res.published, "messages_recorded": res.recorded,
-                 "rejected": res.rejected, "unauthenticated": res.unauthenticated, "startup_s": res.startup_s,
+                 "rejected": res.rejected, "geometry_repairs": res.repairs, "unauthenticated": res.unauthenticated,
+                 "startup_s": res.startup_s,
                  "exit_codes": res.exit_codes}
         wall = res.wall_s
     rep = audit(out / "log.mcap")

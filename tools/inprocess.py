@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
+from agents import geometry as G
 from agents.node import UavActor
 from protocol import keys
 from protocol.bus import InMemoryBus
@@ -32,6 +33,7 @@ class InProcessResult:
     recorded: int
     rejected: dict[str, int]
     uavs: list[UavActor]
+    repairs: dict[str, int]  # GEOS results redone, by operation
 
 
 def run_inprocess(
@@ -45,6 +47,7 @@ def run_inprocess(
     out_dir.mkdir(parents=True, exist_ok=True)
     log_path = out_dir / "log.mcap"
     thaw_at = {f.uav: f.at_step + f.steps for f in scenario.faults.freezes}
+    repairs_before = Counter(G.REPAIRS)
     with open(log_path, "wb") as f:
         recorder = RecorderActor(scenario, run_id, f, on_message=tap)
         world = WorldActor(scenario)
@@ -77,4 +80,5 @@ def run_inprocess(
     rejected: Counter[str] = Counter()
     for a in [world, *uavs, recorder]:
         rejected.update(a.rejected)
-    return InProcessResult(log_path, wall, bus.published, recorder.recorded, dict(rejected), uavs)
+    return InProcessResult(log_path, wall, bus.published, recorder.recorded, dict(rejected), uavs,
+                           dict(Counter(G.REPAIRS) - repairs_before))

@@ -53,5 +53,8 @@ def table(summary: dict) -> str:
         rows.append(("messages", f"{summary['messages_published']} published, {summary['messages_recorded']} recorded"))
     if summary.get("rejected"):
         rows.append(("rejected", ", ".join(f"{k} {v}" for k, v in sorted(summary["rejected"].items()))))
+    if summary.get("geometry_repairs"):
+        rows.append(("GEOS redone", ", ".join(f"{k} {v}" for k, v in sorted(summary["geometry_repairs"].items()))
+                     + " (invalid results, redone outer)"))
     w = max(len(r[0]) for r in rows)
     return "\n".join(f"{a:<{w}}  {b}" for a, b in rows)

@@ -22,6 +22,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -64,6 +65,7 @@ class ProcessesResult:
     exit_codes: dict[str, int | None]
     unauthenticated: int = 0
     stats: dict[str, dict] = field(default_factory=dict)
+    repairs: dict[str, int] = field(default_factory=dict)  # GEOS results redone, by operation
 
 
 def free_port() -> int:
@@ -322,16 +324,18 @@ def _collect(out: Path, procs: list[Proc], wall: float, startup: float | None) -
             stats[f.stem] = json.loads(f.read_text(encoding="utf-8"))
         except (OSError, json.JSONDecodeError):
             continue
-    rejected: dict[str, int] = {}
+    rejected: Counter[str] = Counter()
+    repairs: Counter[str] = Counter()
     for s in stats.values():
-        for k, v in s.get("rejected", {}).items():
-            rejected[k] = rejected.get(k, 0) + v
+        rejected.update(s.get("rejected", {}))
+        repairs.update(s.get("repairs", {}))
     return ProcessesResult(
         wall_s=wall,
         startup_s=startup,
         published=sum(s.get("published", 0) for s in stats.values()),
         recorded=stats.get("recorder", {}).get("recorded", 0),
-        rejected=rejected,
+        rejected=dict(rejected),
+        repairs=dict(repairs),
         exit_codes={p.name: p.popen.returncode for p in procs},
         unauthenticated=sum(s.get("unauthenticated", 0) for s in stats.values()),
         stats=stats,
