@@ -138,7 +138,8 @@ def scenarios(draw):
     return sc
 
 
-@settings(max_examples=EXPLORE or 100, derandomize=not EXPLORE, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+@settings(max_examples=EXPLORE or 100, derandomize=not EXPLORE, deadline=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
 @given(scenarios())
 # Found by a random search: GEOS made a Zbar minus a camera's footprint with nested holes.
 @example(load_scenario(DATA / "nested_holes.toml"))
