@@ -27,6 +27,8 @@ def test_bench_speed_quick_makes_the_table_and_audits_clean(tmp_path):
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     md = (out / "speed.md").read_text(encoding="utf-8")
     assert md.strip() == r.stdout.strip()
+    m = re.search(r"Host calibration .*: (\d+\.\d+) at the start, (\d+\.\d+) at the end", md)
+    assert m and all(float(x) > 0 for x in m.groups())
     for s in SECTIONS:
         assert s in md, s
     # every phase of a UAV step, the world's step and every message kind are reported

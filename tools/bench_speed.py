@@ -91,6 +91,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 # --- scenarios ----------------------------------------------------------------------
 
+def calibrate(rounds: int = 60) -> float:
+    """CPU seconds of a fixed workload that uses none of setfleet's code (overlays of two
+    fixed sets, JSON of a fixed payload), about 0.5 s. This machine is shared: the same
+    code runs up to 30 % slower at times, and this figure, taken at the start and the end,
+    tells a slow host from slow code."""
+    import numpy as np
+    import shapely
+    from shapely import affinity
+
+    rng = np.random.default_rng(0)
+    a = shapely.MultiPoint(rng.uniform(0, 1000, (300, 2))).buffer(30.0, quad_segs=8)
+    b = affinity.translate(a, 7.0, 3.0)
+    payload = {"coordinates": np.round(rng.uniform(0, 1000, (2000, 2)), 3).tolist()}
+    t = time.process_time()
+    for _ in range(rounds):
+        a.intersection(b)
+        json.loads(json.dumps(payload))
+    return time.process_time() - t
+
+
 def tiles_for(n: int) -> tuple[int, int]:
     """Tiles (x, y) of the 500 m town for n UAVs, about 3 UAVs per tile: 3 -> 1x1, 6 -> 2x1,
     12 -> 2x2, 24 -> 3x3."""
@@ -521,6 +541,7 @@ def main(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     (out / "scenarios").mkdir(exist_ok=True)
     load0 = os.getloadavg()
+    calib0 = calibrate()
     t_bench = time.perf_counter()
 
     papers = {name: paper_scenario(name, steps, args.planner) for name in args.scenarios.split(",") if name.strip()}
@@ -555,8 +576,8 @@ def main(args) -> int:
         bar.update(1)
     bar.close()
 
-    text = report(args, runs, papers, scaled, lr, repeat, fleets, load0, time.perf_counter() - t_bench,
-                  plots)
+    bench_s = time.perf_counter() - t_bench
+    text = report(args, runs, papers, scaled, lr, repeat, fleets, load0, (calib0, calibrate()), bench_s, plots)
     print(text)
     (out / "speed.md").write_text(text + "\n", encoding="utf-8")
     if plots != out:
@@ -598,14 +619,15 @@ def _rows_scaling(runs: dict[str, list[Run]], scaled: dict[str, Scenario]) -> li
 
 
 def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: list[int],
-           load0, bench_s: float, plots: Path) -> str:
+           load0, calib: tuple[float, float], bench_s: float, plots: Path) -> str:
     load1 = os.getloadavg()
     L: list[str] = []
     L.append("# setfleet bench speed")
     L.append("")
     L.append(f"Planner {args.planner}; {repeat} run(s) of each paper scenario (medians); "
              f"{os.cpu_count()} CPUs; load average {load0[0]:.1f} at the start, {load1[0]:.1f} at the end; "
-             f"bench took {bench_s:.0f} s{' (--quick)' if args.quick else ''}.")
+             f"bench took {bench_s:.0f} s{' (--quick)' if args.quick else ''}. Host calibration (a fixed workload "
+             f"outside setfleet, CPU s; higher is a slower host): {calib[0]:.3f} at the start, {calib[1]:.3f} at the end.")
     L.append("Realtime factor: steps x period / wall time of the stepping (summary.json). Processes: "
              "`setfleet run` over Zenoh on loopback, the recorder writing log.mcap; in-process: "
              "`setfleet run --executor inprocess` (one process, in-memory bus). Both draw recording.rrd from log.mcap once "
