@@ -91,11 +91,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 # --- scenarios ----------------------------------------------------------------------
 
-def calibrate(rounds: int = 60) -> float:
+def calibrate(rounds: int = 12, repeats: int = 5) -> float:
     """CPU seconds of a fixed workload that uses none of setfleet's code (overlays of two
-    fixed sets, JSON of a fixed payload), about 0.5 s. This machine is shared: the same
-    code runs up to 30 % slower at times, and this figure, taken at the start and the end,
-    tells a slow host from slow code."""
+    fixed sets, JSON of a fixed payload), the median of ``repeats`` timings (about 0.12 s
+    each). This machine is shared: the same code runs up to 30 % slower at times, and
+    this figure, taken at the start and the end, tells a slow host from slow code."""
     import numpy as np
     import shapely
     from shapely import affinity
@@ -104,11 +104,14 @@ def calibrate(rounds: int = 60) -> float:
     a = shapely.MultiPoint(rng.uniform(0, 1000, (300, 2))).buffer(30.0, quad_segs=8)
     b = affinity.translate(a, 7.0, 3.0)
     payload = {"coordinates": np.round(rng.uniform(0, 1000, (2000, 2)), 3).tolist()}
-    t = time.process_time()
-    for _ in range(rounds):
-        a.intersection(b)
-        json.loads(json.dumps(payload))
-    return time.process_time() - t
+    times = []
+    for _ in range(repeats):
+        t = time.process_time()
+        for _ in range(rounds):
+            a.intersection(b)
+            json.loads(json.dumps(payload))
+        times.append(time.process_time() - t)
+    return statistics.median(times)
 
 
 def tiles_for(n: int) -> tuple[int, int]:
