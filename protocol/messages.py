@@ -3,8 +3,11 @@
 Each type is a frozen dataclass with its JSON encoding and decoding side by side and a
 JSON schema (the recorder writes it into the MCAP file). Payloads are UTF-8 JSON
 objects; a set is a GeoJSON ``Polygon`` or ``MultiPolygon`` in ground-plane metres (the
-empty set: a ``MultiPolygon`` with no coordinates). Every decoding error, whatever its
-cause, is a :class:`ProtocolError`: a receiver counts it, logs it and drops the message.
+empty set: a ``MultiPolygon`` with no coordinates). But one: on the wire an
+``Estimate`` is the protobuf message of :mod:`setfleet.protocol.wire`, its sets WKB
+(issue 13; ``WIRE``); its JSON form stays, for readers that want one. Every decoding
+error, whatever its cause, is a :class:`ProtocolError`: a receiver counts it, logs it
+and drops the message.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ import shapely
 from shapely.geometry import MultiPolygon
 from shapely.geometry.base import BaseGeometry
 
-from setfleet.protocol import keys
+from setfleet.protocol import keys, wire
 from setfleet.protocol.errors import ProtocolError
 from setfleet.protocol.detector import DETECTOR_PROPS, TRUTH_DETECTOR_PROPS, FalseAlarm, Layers, detector_from, detector_json, false_alarms_from
 from setfleet.protocol.fields import MAX_TARGET_ID, _get, _int, _list, _points  # noqa: F401 - re-exported
@@ -53,6 +56,7 @@ class Message:
 
     TYPE: ClassVar[str]
     SCHEMA: ClassVar[dict]
+    WIRE: ClassVar[str] = "json"  # the message encoding on the wire and in log.mcap: json | protobuf
     step: int
 
     def to_json(self) -> dict:  # pragma: no cover - every subclass overrides
@@ -63,19 +67,33 @@ class Message:
         raise NotImplementedError
 
     def encode(self) -> bytes:
+        if self.WIRE == wire.MESSAGE_ENCODING:
+            return wire.pack(self)
         out = orjson.dumps(self.to_json(), option=orjson.OPT_SERIALIZE_NUMPY)  # numpy scalars too
         if b"null" in out:  # orjson writes NaN and infinities as null; no field is ever null
             raise ProtocolError(f"a {self.TYPE} with a number that is not finite")
         return out
 
     @classmethod
-    def decode(cls, payload: bytes) -> Message:
+    def decode(cls, payload: bytes, encoding: str | None = None) -> Message:
+        """The message a payload holds, in ``encoding`` (default ``WIRE``; a log's channel
+        names its own, so a log whose estimates are JSON reads too)."""
         if isinstance(payload, (bytearray, memoryview)):
             payload = bytes(payload)
         if not isinstance(payload, bytes):
             raise ProtocolError(f"a payload is bytes, got {type(payload).__name__}")
         if len(payload) > MAX_PAYLOAD_BYTES:
             raise ProtocolError(f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}")
+        encoding = encoding or cls.WIRE
+        if encoding not in ("json", cls.WIRE):
+            raise ProtocolError(f"a {cls.TYPE} is {cls.WIRE} or json, not {encoding}")
+        if encoding == wire.MESSAGE_ENCODING:
+            try:
+                return cls(**wire.unpack(payload))
+            except ProtocolError:
+                raise
+            except (TypeError, ValueError, KeyError, AttributeError, shapely.errors.ShapelyError) as exc:
+                raise ProtocolError(f"bad {cls.TYPE}: {exc}") from None
         try:
             # orjson refuses what JSON does not allow (NaN, Infinity, bad UTF-8), numbers
             # that overflow a double, and nesting over 1024 levels.
@@ -214,9 +232,10 @@ def _targets_from(v: Any, strict: bool) -> dict[int, BaseGeometry]:
 
 @dataclass(frozen=True)
 class Estimate(Message):
-    """A UAV's local sets k|k, for its neighbours."""
+    """A UAV's local sets k|k, for its neighbours: protobuf with WKB sets on the wire."""
 
     TYPE: ClassVar[str] = "Estimate"
+    WIRE: ClassVar[str] = wire.MESSAGE_ENCODING
     step: int
     uav: int
     x: float
@@ -318,6 +337,7 @@ class Fused(Estimate):
     """A UAV's sets after fusion at step k, with Phi, its visible FoV and its plan."""
 
     TYPE: ClassVar[str] = "Fused"
+    WIRE: ClassVar[str] = "json"  # for the recorder: the log keeps it JSON, GeoJSON sets
     phi: float = 0.0
     fov: BaseGeometry = field(default_factory=MultiPolygon, hash=False)
     links: tuple[Link, ...] = ()
@@ -467,13 +487,14 @@ BY_KIND: dict[str, type[Message]] = {
 TYPES: tuple[type[Message], ...] = (State, Detections, Estimate, Fused, Truth)
 
 
-def decode_for_key(rest: str, payload: bytes) -> Message:
-    """Decode a payload by its relative key, checking the key and payload agree."""
+def decode_for_key(rest: str, payload: bytes, encoding: str | None = None) -> Message:
+    """Decode a payload by its relative key, checking the key and payload agree
+    (``encoding``: a log channel's message encoding; default, the type's wire)."""
     try:
         kind, uav = keys.parse(rest)
     except ValueError as exc:
         raise ProtocolError(str(exc)) from None
-    msg = BY_KIND[kind].decode(payload)
+    msg = BY_KIND[kind].decode(payload, encoding)
     if uav is not None and getattr(msg, "uav", None) != uav:
         raise ProtocolError(f"key names UAV {uav}, payload names UAV {getattr(msg, 'uav', None)}")
     return msg

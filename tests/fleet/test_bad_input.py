@@ -10,7 +10,12 @@ import threading
 import time
 
 import pytest
+import shapely
 import zenoh
+from shapely.geometry import MultiPolygon, box
+
+from setfleet.protocol.messages import Estimate
+from setfleet.protocol.wire import PB
 
 from setfleet.protocol.zenoh_bus import RUN_KEY_ENV, sign
 from setfleet.tools.runlog.audit import audit
@@ -41,7 +46,28 @@ def bad_payloads() -> list[tuple[str, bytes]]:
         ("uav/1/estimate", b"[" * 100_000),  # deep nesting
         ("uav/2/estimate", b"x" * (17 * 1024 * 1024)),  # oversized
     ]
-    return out
+    return out + bad_binary_estimates()
+
+
+def bad_binary_estimates() -> list[tuple[str, bytes]]:
+    """Estimates in the binary form of issue 13 (protobuf, WKB sets), each broken one way."""
+    good = Estimate(3, 1, 1.0, 1.0, 0.0, {0: box(0, 0, 5, 5)}, MultiPolygon([box(10, 10, 20, 20)])).encode()
+
+    def mutated(f) -> bytes:
+        p = PB["Estimate"].FromString(good)
+        f(p)
+        return p.SerializePartialToString()
+
+    bowtie = shapely.to_wkb(shapely.Polygon([(0, 0), (10, 10), (10, 0), (0, 10), (0, 0)]))
+    return [("uav/1/estimate", b) for b in (
+        good[:-7], good[:11], b"\x08" * 40,  # cut short, not protobuf
+        mutated(lambda p: setattr(p, "undetected_wkb", bowtie)),  # an invalid polygon
+        mutated(lambda p: setattr(p.targets[0], "set_wkb", p.targets[0].set_wkb + b"\0")),  # trailing bytes
+        mutated(lambda p: setattr(p, "x", float("nan"))),
+        mutated(lambda p: p.ClearField("step")),  # a required field missing
+        mutated(lambda p: setattr(p, "uav", 2)),  # key and payload disagree
+        mutated(lambda p: p.targets.add(id=0, set_wkb=p.targets[0].set_wkb)),  # an id twice
+    )]
 
 
 def _fleet_with_intruder(tmp_path, intruder, key_env: str | None):

@@ -81,8 +81,10 @@ def test_every_type_covered_and_schema_titles():
 
 
 def test_payload_is_utf8_json_with_step():
+    # The estimate is protobuf on the wire (issue 13, tests/protocol/test_wire.py); its
+    # JSON form, still the contract's for readers that want one, is checked here too.
     for m in SAMPLES:
-        d = json.loads(m.encode().decode("utf-8"))
+        d = m.to_json() if m.WIRE == "protobuf" else json.loads(m.encode().decode("utf-8"))
         assert d["step"] == m.step
         for f in d:
             assert f in type(m).SCHEMA["properties"]
@@ -105,9 +107,11 @@ def test_sets_geojson():
 
 
 # --- malformed payloads: each one a ProtocolError ---------------------------------------
+# In JSON: the estimate's JSON form (a log written before issue 13) is decoded as
+# strictly as ever; its binary form is tested in tests/protocol/test_wire.py.
 
 def good(msg=None) -> dict:
-    return json.loads((msg or estimate()).encode())
+    return json.loads(json.dumps((msg or estimate()).to_json()))
 
 
 def enc(d) -> bytes:
@@ -116,7 +120,7 @@ def enc(d) -> bytes:
 
 def refused(cls, payload: bytes) -> str:
     with pytest.raises(ProtocolError) as exc:
-        cls.decode(payload)
+        cls.decode(payload, "json")
     return str(exc.value)
 
 
@@ -254,7 +258,7 @@ def test_a_set_seen_before_is_the_same_set_and_a_bad_one_is_refused_every_time()
 def test_integer_coordinates_and_3d_positions_decode():
     d = good()
     d["undetected"] = {"type": "Polygon", "coordinates": [[[0, 0, 5], [10, 0, 5], [10, 10, 5], [0, 0, 5]]]}
-    assert Estimate.decode(enc(d)).undetected.equals(Polygon([(0, 0), (10, 0), (10, 10)]))
+    assert Estimate.decode(enc(d), "json").undetected.equals(Polygon([(0, 0), (10, 0), (10, 10)]))
 
 
 def test_duplicate_target_ids():

@@ -174,7 +174,7 @@ def audit(path: str | Path) -> AuditReport:
         for m in iter_messages(path):
             counts[m.kind] += 1
             try:
-                msg = decode_for_key(m.rest, m.data)
+                msg = decode_for_key(m.rest, m.data, m.encoding)
             except ProtocolError as exc:
                 rep.breaches.append(f"{m.topic}: {exc}")
                 continue

@@ -1,8 +1,11 @@
 """The MCAP log of a run (docs/architecture.md section 5, a contract).
 
 One channel per key (topic = the full key), message encoding ``json``, schema
-encoding ``jsonschema`` with a schema named ``setfleet.<Type>``, and a metadata record
-``scenario`` whose ``toml`` holds the resolved scenario. Any MCAP reader can read it.
+encoding ``jsonschema`` with a schema named ``setfleet.<Type>``, but for the
+``estimate`` channels: message and schema encoding ``protobuf``, the schema
+``setfleet.Estimate`` a ``FileDescriptorSet`` (:mod:`setfleet.protocol.wire`), as the
+UAVs sent them (issue 13). A metadata record ``scenario`` whose ``toml`` holds the
+resolved scenario. Any MCAP reader can read it.
 Log times are simulated time (step x period) plus the arrival rank within the step,
 so the in-process executor writes byte-identical logs for the same scenario and seed.
 """
@@ -17,8 +20,8 @@ from typing import IO, Iterator
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
-from setfleet.protocol import keys
-from setfleet.protocol.messages import BY_KIND, TYPES, schema_of
+from setfleet.protocol import keys, wire
+from setfleet.protocol.messages import BY_KIND, TYPES, decode_for_key, schema_of
 
 SCENARIO_METADATA = "scenario"
 RUN_METADATA = "run"
@@ -30,18 +33,20 @@ class LogWriter:
         self.run_id = run_id
         self.w = Writer(out, compression=CompressionType.ZSTD, chunk_size=4 * 1024 * 1024)
         self.w.start(profile="", library="setfleet")
-        self.schemas = {
-            t.TYPE: self.w.register_schema(
-                name=f"setfleet.{t.TYPE}", encoding="jsonschema", data=json.dumps(schema_of(t, detector)).encode()
-            )
-            for t in TYPES
-        }
+        self.schemas = {t.TYPE: self._schema(t, detector) for t in TYPES}
         self.channels: dict[str, int] = {}
         self.seq = 0
         self.rank: dict[int, int] = {}
         self.w.add_metadata(SCENARIO_METADATA, {"toml": scenario_toml})
         self.w.add_metadata(RUN_METADATA, {"run_id": run_id})
         self.period_ns = 0
+
+    def _schema(self, t, detector: bool) -> int:
+        if t.WIRE == wire.MESSAGE_ENCODING:
+            return self.w.register_schema(name=f"setfleet.{t.TYPE}", encoding=wire.SCHEMA_ENCODING, data=wire.schema_data())
+        return self.w.register_schema(
+            name=f"setfleet.{t.TYPE}", encoding="jsonschema", data=json.dumps(schema_of(t, detector)).encode()
+        )
 
     def set_period(self, period_s: float) -> None:
         self.period_ns = int(round(period_s * 1e9))
@@ -51,9 +56,8 @@ class LogWriter:
         ch = self.channels.get(topic)
         if ch is None:
             kind, _ = keys.parse(rest)
-            ch = self.w.register_channel(
-                topic=topic, message_encoding="json", schema_id=self.schemas[BY_KIND[kind].TYPE]
-            )
+            t = BY_KIND[kind]
+            ch = self.w.register_channel(topic=topic, message_encoding=t.WIRE, schema_id=self.schemas[t.TYPE])
             self.channels[topic] = ch
         r = self.rank.get(step, 0)
         self.rank[step] = r + 1
@@ -77,9 +81,17 @@ class LoggedMessage:
     kind: str  # state | detections | estimate | fused | truth
     log_time: int
     data: bytes
+    encoding: str = "json"  # the channel's message encoding: json, or protobuf (estimates)
 
     def json(self) -> dict:
-        return json.loads(self.data)
+        """The payload as JSON: a protobuf estimate in its JSON form (GeoJSON sets)."""
+        if self.encoding == "json":
+            return json.loads(self.data)
+        return decode_for_key(self.rest, self.data, self.encoding).to_json()
+
+    def decode(self):
+        """The message, decoded and checked (a :class:`ProtocolError` if it is not one)."""
+        return decode_for_key(self.rest, self.data, self.encoding)
 
 
 def rest_of(topic: str) -> str:
@@ -104,4 +116,4 @@ def iter_messages(path: str | Path) -> Iterator[LoggedMessage]:
                 kind, _ = keys.parse(rest)
             except ValueError:
                 kind = "unknown"
-            yield LoggedMessage(channel.topic, rest, kind, message.log_time, message.data)
+            yield LoggedMessage(channel.topic, rest, kind, message.log_time, message.data, channel.message_encoding)

@@ -67,18 +67,18 @@ class LogStream:
 
     def messages(self) -> Iterator[tuple[str, Message]]:
         """(key without ``setfleet/<run>/``, decoded message), in the order recorded."""
-        channels: dict[int, str] = {}
+        channels: dict[int, tuple[str, str]] = {}  # id -> topic, message encoding
         for rec in self._iter():
             if isinstance(rec, Channel):
-                channels[rec.id] = rec.topic
+                channels[rec.id] = (rec.topic, rec.message_encoding)
             elif isinstance(rec, McapMessage):
-                topic = channels.get(rec.channel_id)
-                if topic is None:
+                if rec.channel_id not in channels:
                     self.skipped += 1
                     continue
+                topic, encoding = channels[rec.channel_id]
                 rest = rest_of(topic)
                 try:
-                    msg = decode_for_key(rest, rec.data)
+                    msg = decode_for_key(rest, rec.data, encoding)
                 except ProtocolError:
                     self.skipped += 1
                     continue

@@ -1,0 +1,122 @@
+"""Sets in well-known binary (WKB): the compact codec of the ``estimate`` wire (issue 13).
+
+A set is an ISO WKB ``Polygon`` or ``MultiPolygon``, 2D, little-endian, in ground-plane
+metres; the empty set is ``MULTIPOLYGON EMPTY`` (9 bytes). Every double is sent as it
+is, so a set decodes to exactly the geometry that was encoded (the same coordinates, in
+the same order), as the GeoJSON codec does. Both ways run in GEOS, many sets per call.
+
+:func:`decode_sets` is as strict as :func:`setfleet.protocol.geojson.decode_set`: it
+refuses, with a :class:`ProtocolError`, bytes that GEOS cannot parse, a geometry that
+is not polygonal, Z or M coordinates, trailing bytes (the length must be exactly what
+the geometry's rings and vertices take), an empty polygon (but for the empty set), a
+coordinate that is not finite, more than ``MAX_VERTICES`` vertices, and an invalid
+polygon.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import shapely
+from shapely.geometry import MultiPolygon
+from shapely.geometry.base import BaseGeometry
+
+from setfleet.protocol.errors import ProtocolError
+from setfleet.protocol.geojson import MAX_VERTICES
+
+EMPTY_WKB = shapely.to_wkb(MultiPolygon(), output_dimension=2, byte_order=1, flavor="iso")
+_POLYGON, _MULTIPOLYGON = 3, 6
+_HEADERS = {b"\x01\x03\x00\x00\x00": _POLYGON, b"\x01\x06\x00\x00\x00": _MULTIPOLYGON}
+
+
+def encode_sets(sets: list[BaseGeometry]) -> list[bytes]:
+    """Each set as WKB, in one call of GEOS. A set that is not polygonal is refused."""
+    if not sets:
+        return []
+    arr = np.asarray(sets, dtype=object)
+    types = shapely.get_type_id(arr)
+    empty = shapely.is_empty(arr)
+    if not np.isin(types[~empty], (_POLYGON, _MULTIPOLYGON)).all():
+        bad = next(g for g, t, e in zip(sets, types, empty) if not e and t not in (_POLYGON, _MULTIPOLYGON))
+        raise ProtocolError(f"a set must be polygonal, got {bad.geom_type}")
+    out = shapely.to_wkb(arr, output_dimension=2, byte_order=1, flavor="iso")
+    return [EMPTY_WKB if e else bytes(b) for b, e in zip(out, empty)]
+
+
+class _ValidSets:
+    """Sets already decoded and found valid, by their exact bytes. On a complete graph
+    most sets arrive many times a step (a Z_j no camera touched is the same in every
+    UAV's estimate), so parsing and checking one once saves the rest; the sets of one
+    step are what recur, so a few hundred entries suffice."""
+
+    def __init__(self, size: int = 512):
+        self.size = size
+        self._sets: dict[bytes, BaseGeometry] = {}
+
+    def get(self, key: bytes) -> BaseGeometry | None:
+        g = self._sets.pop(key, None)
+        if g is not None:
+            self._sets[key] = g  # most recently used last
+        return g
+
+    def put(self, key: bytes, g: BaseGeometry) -> None:
+        self._sets[key] = g
+        if len(self._sets) > self.size:
+            del self._sets[next(iter(self._sets))]
+
+
+_VALID = _ValidSets()
+
+
+def _expected_length(g: np.ndarray, kind: np.ndarray) -> np.ndarray:
+    """The bytes each 2D geometry takes in WKB: a header of 9 (byte order, type, count),
+    9 more for each polygon of a MultiPolygon, 4 for each ring's count, 16 a vertex."""
+    parts, idx = shapely.get_parts(g, return_index=True)
+    rings = np.bincount(idx, weights=shapely.get_num_interior_rings(parts) + 1, minlength=len(g)).astype(np.int64)
+    nparts = np.bincount(idx, minlength=len(g)).astype(np.int64)
+    coords = shapely.get_num_coordinates(g).astype(np.int64)
+    return 9 + np.where(kind == _MULTIPOLYGON, 9 * nparts, 0) + 4 * rings + 16 * coords, parts
+
+
+def decode_sets(blobs: list[bytes], where: str = "set") -> list[BaseGeometry]:
+    """The sets of a message from their WKB, each checked (module docstring)."""
+    out: list[BaseGeometry | None] = [None] * len(blobs)
+    todo: list[int] = []
+    for n, b in enumerate(blobs):
+        if b == EMPTY_WKB:
+            out[n] = MultiPolygon()
+            continue
+        if not isinstance(b, bytes) or _HEADERS.get(b[:5]) is None:
+            raise ProtocolError(f"{where}: expected a little-endian ISO WKB Polygon or MultiPolygon, 2D")
+        g = _VALID.get(b)
+        if g is None:
+            todo.append(n)
+        else:
+            out[n] = g
+    if not todo:
+        return out  # type: ignore[return-value]
+    raw = [blobs[n] for n in todo]
+    kind = np.array([_HEADERS[b[:5]] for b in raw])
+    with np.errstate(invalid="ignore"):  # GEOS reads NaN; it is refused below
+        try:
+            geoms = shapely.from_wkb(np.array(raw, dtype=object), on_invalid="raise")
+        except (shapely.errors.ShapelyError, ValueError, TypeError) as exc:
+            raise ProtocolError(f"{where}: not WKB ({exc})") from None
+    if (shapely.get_type_id(geoms) != kind).any() or shapely.has_z(geoms).any():
+        raise ProtocolError(f"{where}: expected a 2D Polygon or MultiPolygon")
+    length, parts = _expected_length(geoms, kind)
+    if shapely.is_empty(parts).any() or shapely.is_empty(geoms).any():
+        raise ProtocolError(f"{where}: an empty polygon (the empty set is MULTIPOLYGON EMPTY)")
+    if (length != np.array([len(b) for b in raw])).any():
+        raise ProtocolError(f"{where}: WKB of the wrong length (trailing bytes, or Z or M coordinates)")
+    if (shapely.get_num_coordinates(geoms) > MAX_VERTICES).any():
+        raise ProtocolError(f"{where}: more than {MAX_VERTICES} vertices")
+    if not np.isfinite(shapely.get_coordinates(geoms)).all():
+        raise ProtocolError(f"{where}: a coordinate that is not finite")
+    valid = shapely.is_valid(geoms)
+    if not valid.all():
+        bad = geoms[int(np.argmin(valid))]
+        raise ProtocolError(f"{where}: invalid polygon ({shapely.is_valid_reason(bad)})")
+    for n, b, g in zip(todo, raw, geoms):
+        _VALID.put(b, g)
+        out[n] = g
+    return out  # type: ignore[return-value]
