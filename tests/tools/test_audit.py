@@ -162,3 +162,45 @@ def test_the_audit_checks_only_targets_within_q_misses_and_counts_phantoms(small
     det = rep.detector_summary()
     assert det["tentative"] == 1 and det["false_alarms_proven"] == 0 and det["phantoms_confirmed"] == 0
     assert 9 not in rep.first_detected  # a phantom is no target
+
+
+def test_a_log_whose_estimates_are_json_audits_and_replays_the_same(small, tmp_path):
+    """Issue 13: estimates are protobuf in a log now; a log written before, with JSON
+    estimates (jsonschema channels), is audited and replayed by the channel's encoding,
+    with the same result. The JSON log is made from a real one, estimate by estimate."""
+    import json
+
+    import orjson
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    from setfleet.protocol.messages import decode_for_key
+    from setfleet.tools.runlog.mcaplog import iter_messages, rest_of
+    from setfleet.tools.runlog.reader import read_log
+
+    res = run_inprocess(small, tmp_path / "run")
+    old = tmp_path / "json-estimates.mcap"
+    with open(res.log_path, "rb") as f, open(old, "wb") as g:
+        reader = make_reader(f)
+        w = Writer(g)
+        w.start(profile="", library="setfleet test")
+        for m in reader.iter_metadata():
+            w.add_metadata(m.name, dict(m.metadata))
+        schemas, channels = {}, {}
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
+            est = channel.message_encoding == "protobuf"
+            if channel.id not in channels:
+                data = json.dumps(Estimate.SCHEMA).encode() if est else schema.data
+                sid = schemas.setdefault(schema.name, w.register_schema(schema.name, "jsonschema", data))
+                channels[channel.id] = w.register_channel(channel.topic, "json", sid)
+            data = orjson.dumps(decode_for_key(rest_of(channel.topic), message.data).to_json()) if est else message.data
+            w.add_message(channels[channel.id], message.log_time, data, message.publish_time, message.sequence)
+        w.finish()
+    assert {m.encoding for m in iter_messages(res.log_path) if m.kind == "estimate"} == {"protobuf"}
+    assert {m.encoding for m in iter_messages(old) if m.kind == "estimate"} == {"json"}
+    a, b = audit(res.log_path), audit(old)
+    assert a.ok and b.ok, b.text()
+    assert (a.checks, a.phi, a.messages, a.first_detected) == (b.checks, b.phi, b.messages, b.first_detected)
+    ra, rb = list(read_log(res.log_path).messages()), list(read_log(old).messages())
+    assert [(k, type(m), m.step) for k, m in ra] == [(k, type(m), m.step) for k, m in rb]
+    assert all(x.to_json() == y.to_json() for (_, x), (_, y) in zip(ra, rb))
