@@ -40,6 +40,13 @@ def test_bench_speed_quick_makes_the_table_and_audits_clean(tmp_path):
         assert re.search(rf"\| paper-static \| {phase}\b", md), phase
     for kind in ("state", "detections", "estimate", "fused", "truth"):
         assert re.search(rf"\| paper-moving \| {kind} \| \d+ \|", md), kind
+    # issue 13: the estimates' bytes beside what the same estimates weighed as JSON, and
+    # decode a step, for the paper scenarios and the largest fleet
+    for name in ("paper-moving", "scale-6-complete"):
+        binary = re.search(rf"\| {name} \| estimate \| \d+ \| (\d+) \|", md)
+        as_json = re.search(rf"\| {name} \| estimate, the same as JSON \(before issue 13\) \| \d+ \| (\d+) \|", md)
+        assert binary and as_json and int(binary.group(1)) < int(as_json.group(1)), name
+        assert re.search(rf"\| {name} \| decode a step \(all messages of a step; one sample per UAV", md), name
     # the scaling table has the quick fleets, each with a realtime factor and memory
     for n in (3, 6):
         row = re.search(rf"^\| {n} \| complete \| .*$", md, re.M)

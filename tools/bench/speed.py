@@ -12,8 +12,10 @@ prints, in markdown (also written to ``OUT/speed.md``):
   time the command was started) + startup_s;
 - the phases of a UAV step (median and p90, from each UAV's stats file), the world's step,
   and the CPU each process spent per step (sampled from /proc while the run goes);
-- bytes per message by kind and per step, from log.mcap, and the vertex counts of Zbar and
-  the Z_j over time, from the fused messages;
+- bytes per message by kind and per step, from log.mcap, with the binary estimates beside
+  what the same estimates weighed as the JSON of before issue 13 (for the paper scenarios
+  and the largest fleet, with its phases and the decode time a UAV step), and the vertex
+  counts of Zbar and the Z_j over time, from the fused messages;
 - a scaling table for fleets of 3, 6, 12 and 24 UAVs: the 500 m town of paper-moving tiled
   (1x1, 2x1, 2x2, 3x3) so that the area per UAV stays about constant, 6 targets drawn per
   tile from the seed, with the realtime factor, resident memory per process, and the same

@@ -13,7 +13,8 @@ from pathlib import Path
 
 from setfleet.agents.node import MAX_SET_VERTICES, MAX_SET_VERTICES_STATIC, MAX_TARGET_VERTICES, SIMPLIFY_TOL_M
 from setfleet.protocol.scenario import Scenario
-from setfleet.tools.bench.stats import fmt, fmt_rtf, flat_ratio, log_sizes, median, quantile, sample_steps, table, vertex_peaks, vertex_series
+from setfleet.tools.bench.stats import (JSON_ESTIMATE, fmt, fmt_rtf, flat_ratio, log_sizes, mean_per_step, median, quantile,
+                                        sample_steps, table, vertex_peaks, vertex_series)
 
 PHASES = ("decode", "correct", "encode", "wait", "fuse", "plan", "encode_fused", "predict")
 KINDS = ("state", "detections", "estimate", "fused", "truth")
@@ -251,7 +252,7 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
     L.append("## Phases per UAV step (ms; processes executor, every UAV and run pooled)")
     L.append("")
     rows = []
-    for name in papers:
+    for name in list(papers) + [k for k, sc in scaled.items() if sc.uavs.count == max(fleets, default=0)]:
         proc = [r for r in runs.get(name, []) if r.executor == "processes"]
         pooled: dict[str, list[float]] = {}
         for r in proc:
@@ -259,12 +260,16 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
                 if k.startswith("uav-"):
                     for ph, v in s.get("timings", {}).items():
                         pooled.setdefault(ph, []).extend(v)
+                    m = mean_per_step(s.get("timings", {}), "decode")
+                    if m is not None:
+                        pooled.setdefault("decode a step", []).append(m)
         world = [x for r in proc for x in r.stats.get("world", {}).get("timings", {}).get("world_step", [])]
         for ph in PHASES + tuple(sorted(set(pooled) - set(PHASES))):
             v = pooled.get(ph)
             if not v:
                 continue
             note = " (per message)" if ph == "decode" else (" (for the neighbours' estimates)" if ph == "wait" else "")
+            note = " (all messages of a step; one sample per UAV: its total / its steps)" if ph == "decode a step" else note
             rows.append([name, ph + note, fmt(median(v) * 1000, ".2f"), fmt(quantile(v, 0.9) * 1000, ".2f"), len(v)])
         if world:
             rows.append([name, "world step", fmt(median(world) * 1000, ".2f"), fmt(quantile(world, 0.9) * 1000, ".2f"), len(world)])
@@ -275,20 +280,28 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
     L.append("## Bytes (log.mcap payloads, first processes run)")
     L.append("")
     rows = []
-    for name in papers:
+    for name in list(papers) + [k for k, sc in scaled.items() if sc.uavs.count == max(fleets, default=0)]:
         proc = [r for r in runs.get(name, []) if r.executor == "processes" and (r.out / "log.mcap").is_file()]
         if not proc:
             continue
         sizes, nsteps = log_sizes(proc[0].out / "log.mcap")
+        as_json = sizes.pop(JSON_ESTIMATE, None)
         total = sum(sum(v) for v in sizes.values())
         for kind in KINDS + tuple(sorted(set(sizes) - set(KINDS))):
             v = sizes.get(kind)
             if v:
                 rows.append([name, kind, len(v), fmt(statistics.fmean(v), ".0f"), max(v), fmt(sum(v) / max(1, nsteps), ".0f")])
+            if kind == "estimate" and as_json:
+                rows.append([name, "estimate, the same as JSON (before issue 13)", len(as_json), fmt(statistics.fmean(as_json), ".0f"),
+                             max(as_json), fmt(sum(as_json) / max(1, nsteps), ".0f")])
         rows.append([name, "**all**", sum(len(v) for v in sizes.values()), fmt(total / max(1, sum(len(v) for v in sizes.values())), ".0f"),
                      max(max(v) for v in sizes.values()), fmt(total / max(1, nsteps), ".0f")])
         rows.append([name, "log.mcap on disk (zstd)", "", "", "", fmt((proc[0].out / "log.mcap").stat().st_size / max(1, nsteps), ".0f")])
     L.append(table(["scenario", "kind", "messages", "mean bytes", "max bytes", "bytes per step"], rows))
+    L.append("")
+    L.append("Bytes per step count each message once; over Zenoh an estimate goes to each neighbour (23 on a complete "
+             "graph of 24), and each decodes it. Since issue 13 estimates are protobuf with WKB sets; the row after "
+             "them is the same estimates written as the JSON (GeoJSON sets) that was sent before.")
 
     # -- vertices --
     L.append("")

@@ -6,6 +6,7 @@ import math
 import statistics
 from pathlib import Path
 
+import orjson
 import shapely
 
 from setfleet.protocol.messages import Fused, decode_for_key
@@ -45,15 +46,29 @@ def table(header: list[str], rows: list[list]) -> str:
     return "\n".join(out)
 
 
+JSON_ESTIMATE = "estimate as JSON"  # what the same estimates weighed before issue 13
+
+
 def log_sizes(path: Path) -> tuple[dict[str, list[int]], int]:
-    """Bytes of every message by kind, and the number of steps, from a log."""
+    """Bytes of every message by kind, and the number of steps, from a log; for estimates
+    sent in binary (issue 13), also what each would weigh as the JSON of before
+    (``JSON_ESTIMATE``: its JSON form, GeoJSON sets, written as the UAVs wrote it)."""
     sizes: dict[str, list[int]] = {}
     steps = set()
     for m in iter_messages(path):
         sizes.setdefault(m.kind, []).append(len(m.data))
+        if m.kind == "estimate" and m.encoding != "json":
+            sizes.setdefault(JSON_ESTIMATE, []).append(len(orjson.dumps(m.json(), option=orjson.OPT_SERIALIZE_NUMPY)))
         if m.kind == "truth":
             steps.add(m.log_time)
     return sizes, len(steps)
+
+
+def mean_per_step(timings: dict[str, list[float]], phase: str) -> float | None:
+    """A UAV's seconds in a phase per step it fused: for decode, timed once a message
+    (its detections and its neighbours' estimates), the step's total."""
+    n, v = len(timings.get("fuse", [])), timings.get(phase, [])
+    return sum(v) / n if n and v else None
 
 
 def vertex_series(path: Path) -> dict[int, tuple[int, int]]:
@@ -62,7 +77,7 @@ def vertex_series(path: Path) -> dict[int, tuple[int, int]]:
     for m in iter_messages(path):
         if m.kind != "fused":
             continue
-        f = decode_for_key(m.rest, m.data)
+        f = decode_for_key(m.rest, m.data, m.encoding)
         assert isinstance(f, Fused)
         zb = int(shapely.get_num_coordinates(f.undetected))
         zj = max((int(shapely.get_num_coordinates(z)) for z in f.targets.values()), default=0)
