@@ -146,7 +146,9 @@ def unpack(payload: bytes) -> dict:
     ids = [_int(t.id, f"targets[{n}].id") for n, t in enumerate(p.targets)]
     if len(set(ids)) != len(ids):
         raise ProtocolError("targets: an id twice")
-    blobs = [p.undetected_wkb] + [t.set_wkb for t in p.targets]
+    # In the order the JSON decoder reads them (targets, layers, undetected): sets are
+    # looked up in and added to the cache of valid sets in that order (wkb._content_keys).
+    blobs = [t.set_wkb for t in p.targets]
     layers = None
     if p.HasField("layers"):
         lu = list(p.layers.undetected_wkb)
@@ -159,10 +161,10 @@ def unpack(payload: bytes) -> dict:
             if len(t.sets_wkb) != len(lu):
                 raise ProtocolError(f"layers.targets: {len(t.sets_wkb)} sets for id {t.id}, but {len(lu)} for undetected")
         blobs += lu + [b for t in p.layers.targets for b in t.sets_wkb]
-    sets = decode_sets(blobs, "estimate")
-    targets = dict(zip(ids, sets[1:1 + len(ids)]))
+    sets = decode_sets(blobs + [p.undetected_wkb], "estimate")
+    targets = dict(zip(ids, sets[:len(ids)]))
     if p.HasField("layers"):
-        n, q = 1 + len(ids), len(p.layers.undetected_wkb)
+        n, q = len(ids), len(p.layers.undetected_wkb)
         und = tuple(sets[n:n + q])
         n += q
         lt = {}
@@ -190,7 +192,7 @@ def unpack(payload: bytes) -> dict:
         y=_num(p.y, "y"),
         heading=_num(p.heading, "heading"),
         targets=targets,
-        undetected=sets[0],
+        undetected=sets[-1],
         plan=tuple((_num(pt.x, "plan"), _num(pt.y, "plan")) for pt in p.plan),
         layers=layers,
         tentative=tentative,

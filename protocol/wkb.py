@@ -21,7 +21,7 @@ from shapely.geometry import MultiPolygon
 from shapely.geometry.base import BaseGeometry
 
 from setfleet.protocol.errors import ProtocolError
-from setfleet.protocol.geojson import MAX_VERTICES
+from setfleet.protocol.geojson import _VALID, MAX_VERTICES, _ValidSets
 
 EMPTY_WKB = shapely.to_wkb(MultiPolygon(), output_dimension=2, byte_order=1, flavor="iso")
 _POLYGON, _MULTIPOLYGON = 3, 6
@@ -42,29 +42,33 @@ def encode_sets(sets: list[BaseGeometry]) -> list[bytes]:
     return [EMPTY_WKB if e else bytes(b) for b, e in zip(out, empty)]
 
 
-class _ValidSets:
-    """Sets already decoded and found valid, by their exact bytes. On a complete graph
-    most sets arrive many times a step (a Z_j no camera touched is the same in every
-    UAV's estimate), so parsing and checking one once saves the rest; the sets of one
-    step are what recur, so a few hundred entries suffice."""
-
-    def __init__(self, size: int = 512):
-        self.size = size
-        self._sets: dict[bytes, BaseGeometry] = {}
-
-    def get(self, key: bytes) -> BaseGeometry | None:
-        g = self._sets.pop(key, None)
-        if g is not None:
-            self._sets[key] = g  # most recently used last
-        return g
-
-    def put(self, key: bytes, g: BaseGeometry) -> None:
-        self._sets[key] = g
-        if len(self._sets) > self.size:
-            del self._sets[next(iter(self._sets))]
-
-
-_VALID = _ValidSets()
+def _content_keys(geoms: np.ndarray, kind: np.ndarray) -> list[bytes]:
+    """Each set's key in the cache of valid sets the GeoJSON codec keeps
+    (:class:`setfleet.protocol.geojson._ValidSets`: a digest of type, ring and polygon
+    offsets and coordinates). The two codecs share that cache, so a set reads as the
+    same object whichever way it came, as it did when every set was GeoJSON: the
+    estimator skips work on sets that are one object, so which sets are one object
+    must not depend on the wire, or fused sets would differ in the order of a ring's
+    vertices."""
+    parts, pidx = shapely.get_parts(geoms, return_index=True)
+    rings, ridx = shapely.get_rings(parts, return_index=True)  # exterior, then interiors, part by part
+    ring_n = shapely.get_num_coordinates(rings).astype(np.int64)
+    coords = np.ascontiguousarray(shapely.get_coordinates(geoms), dtype=np.float64)
+    rings_per_part = np.bincount(ridx, minlength=len(parts)).astype(np.int64)
+    parts_per_geom = np.bincount(pidx, minlength=len(geoms))
+    rings_per_geom = np.bincount(pidx[ridx], minlength=len(geoms)) if len(ridx) else np.zeros(len(geoms), np.int64)
+    keys, r0, p0, c0 = [], 0, 0, 0
+    for i in range(len(geoms)):
+        nr, npart = int(rings_per_geom[i]), int(parts_per_geom[i])
+        ro = np.zeros(nr + 1, np.int64)
+        np.cumsum(ring_n[r0:r0 + nr], out=ro[1:])
+        po = np.zeros(npart + 1, np.int64)
+        np.cumsum(rings_per_part[p0:p0 + npart], out=po[1:])
+        nc = int(ro[-1])
+        name = "Polygon" if kind[i] == _POLYGON else "MultiPolygon"
+        keys.append(_ValidSets.key(name, coords[c0:c0 + nc], ro, po))
+        r0, p0, c0 = r0 + nr, p0 + npart, c0 + nc
+    return keys
 
 
 def _expected_length(g: np.ndarray, kind: np.ndarray) -> np.ndarray:
@@ -78,20 +82,18 @@ def _expected_length(g: np.ndarray, kind: np.ndarray) -> np.ndarray:
 
 
 def decode_sets(blobs: list[bytes], where: str = "set") -> list[BaseGeometry]:
-    """The sets of a message from their WKB, each checked (module docstring)."""
+    """The sets of a message from their WKB, each checked (module docstring), looked up
+    in and added to the cache of valid sets in the order given (that of the JSON codec:
+    see :func:`_content_keys`)."""
     out: list[BaseGeometry | None] = [None] * len(blobs)
     todo: list[int] = []
     for n, b in enumerate(blobs):
         if b == EMPTY_WKB:
-            out[n] = MultiPolygon()
+            out[n] = MultiPolygon()  # as GeoJSON's empty set: a new one, never cached
             continue
         if not isinstance(b, bytes) or _HEADERS.get(b[:5]) is None:
             raise ProtocolError(f"{where}: expected a little-endian ISO WKB Polygon or MultiPolygon, 2D")
-        g = _VALID.get(b)
-        if g is None:
-            todo.append(n)
-        else:
-            out[n] = g
+        todo.append(n)
     if not todo:
         return out  # type: ignore[return-value]
     raw = [blobs[n] for n in todo]
@@ -108,15 +110,17 @@ def decode_sets(blobs: list[bytes], where: str = "set") -> list[BaseGeometry]:
         raise ProtocolError(f"{where}: an empty polygon (the empty set is MULTIPOLYGON EMPTY)")
     if (length != np.array([len(b) for b in raw])).any():
         raise ProtocolError(f"{where}: WKB of the wrong length (trailing bytes, or Z or M coordinates)")
-    if (shapely.get_num_coordinates(geoms) > MAX_VERTICES).any():
-        raise ProtocolError(f"{where}: more than {MAX_VERTICES} vertices")
-    if not np.isfinite(shapely.get_coordinates(geoms)).all():
-        raise ProtocolError(f"{where}: a coordinate that is not finite")
-    valid = shapely.is_valid(geoms)
-    if not valid.all():
-        bad = geoms[int(np.argmin(valid))]
-        raise ProtocolError(f"{where}: invalid polygon ({shapely.is_valid_reason(bad)})")
-    for n, b, g in zip(todo, raw, geoms):
-        _VALID.put(b, g)
+    for n, key, g in zip(todo, _content_keys(geoms, kind), geoms):
+        seen = _VALID.get(key)
+        if seen is not None:
+            out[n] = seen
+            continue
+        if shapely.get_num_coordinates(g) > MAX_VERTICES:
+            raise ProtocolError(f"{where}: more than {MAX_VERTICES} vertices")
+        if not np.isfinite(shapely.get_coordinates(g)).all():
+            raise ProtocolError(f"{where}: a coordinate that is not finite")
+        if not g.is_valid:
+            raise ProtocolError(f"{where}: invalid polygon ({shapely.is_valid_reason(g)})")
+        _VALID.put(key, g)
         out[n] = g
     return out  # type: ignore[return-value]

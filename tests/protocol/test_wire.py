@@ -93,6 +93,28 @@ def test_a_set_seen_before_is_the_same_object():
     assert again.undetected is first.undetected is first.targets[0]
 
 
+def test_which_sets_are_one_object_does_not_depend_on_the_wire():
+    """The estimator skips work on sets that are one object, so the binary codec must
+    share sets exactly as the JSON one did (one cache, one key, the same order), or
+    fused sets would differ in the order of a ring's vertices (seen with layers)."""
+    g = box(0, 0, 7, 7).difference(Point(3.1, 3.3).buffer(1.7))
+    h = box(0, 0, 9, 9).difference(Point(2.1, 5.3).buffer(1.1))
+    msg = estimate(undetected=g, targets={0: g, 1: h}, layers=Layers((h, g), {0: (g, g), 1: (h, h)}))
+    b = Estimate.decode(msg.encode())
+    assert b.undetected is b.targets[0] is b.layers.undetected[1] is b.layers.targets[0][0] is b.layers.targets[0][1]
+    assert b.targets[1] is b.layers.undetected[0] is b.layers.targets[1][1] and b.targets[1] is not b.targets[0]
+    j = Estimate.decode(orjson.dumps(msg.to_json()), "json")  # a set read as JSON is the one read as WKB
+    assert j.undetected is b.undetected and j.targets[1] is b.targets[1]
+    from setfleet.protocol.geojson import _ValidSets, _fast_arrays, encode_set
+    from setfleet.protocol.wkb import _content_keys
+
+    sets = [g, MULTI, HOLED, box(1, 1, 2, 2)]
+    keys = _content_keys(np.array(sets, dtype=object), np.array([6 if x.geom_type == "MultiPolygon" else 3 for x in sets]))
+    for x, k in zip(sets, keys):
+        d = encode_set(x)
+        assert _ValidSets.key(d["type"], *_fast_arrays(d["type"], d["coordinates"])) == k
+
+
 # --- malformed binary payloads ----------------------------------------------------------
 
 def refused(payload: bytes, match: str | None = None) -> str:
