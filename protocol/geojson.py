@@ -93,6 +93,9 @@ class _ValidSets:
             h.update(x.tobytes())
         return h.digest()
 
+    def __contains__(self, key: bytes) -> bool:  # without making it the most recently used
+        return key in self._sets
+
     def get(self, key: bytes) -> BaseGeometry | None:
         g = self._sets.pop(key, None)
         if g is not None:

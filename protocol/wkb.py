@@ -15,6 +15,8 @@ polygon.
 
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 import shapely
 from shapely.geometry import MultiPolygon
@@ -81,24 +83,25 @@ def _expected_length(g: np.ndarray, kind: np.ndarray) -> np.ndarray:
     return 9 + np.where(kind == _MULTIPOLYGON, 9 * nparts, 0) + 4 * rings + 16 * coords, parts
 
 
-def decode_sets(blobs: list[bytes], where: str = "set") -> list[BaseGeometry]:
-    """The sets of a message from their WKB, each checked (module docstring), looked up
-    in and added to the cache of valid sets in the order given (that of the JSON codec:
-    see :func:`_content_keys`)."""
-    out: list[BaseGeometry | None] = [None] * len(blobs)
-    todo: list[int] = []
-    for n, b in enumerate(blobs):
-        if b == EMPTY_WKB:
-            out[n] = MultiPolygon()  # as GeoJSON's empty set: a new one, never cached
-            continue
-        if not isinstance(b, bytes) or _HEADERS.get(b[:5]) is None:
-            raise ProtocolError(f"{where}: expected a little-endian ISO WKB Polygon or MultiPolygon, 2D")
-        todo.append(n)
-    if not todo:
-        return out  # type: ignore[return-value]
-    raw = [blobs[n] for n in todo]
+# Digests (BLAKE2b, 16 bytes) of the WKB of sets found valid -> their cache key: a set
+# that recurs (a Z_j no camera touched, in every UAV's estimate) is then neither parsed
+# nor hashed again. A pure function of the bytes, so it bears on nothing but time.
+_KEYS: dict[bytes, bytes] = {}
+_KEYS_MAX = 8192
+
+
+def _remember(digest: bytes, key: bytes) -> None:
+    if digest not in _KEYS:
+        _KEYS[digest] = key
+        if len(_KEYS) > _KEYS_MAX:
+            del _KEYS[next(iter(_KEYS))]
+
+
+def _parse(raw: list[bytes], where: str) -> list[tuple[BaseGeometry, bytes]]:
+    """Sets parsed by GEOS in one call, with their cache keys; what is not a 2D non-empty
+    Polygon or MultiPolygon of exactly its bytes is refused (not yet finite or valid)."""
     kind = np.array([_HEADERS[b[:5]] for b in raw])
-    with np.errstate(invalid="ignore"):  # GEOS reads NaN; it is refused below
+    with np.errstate(invalid="ignore"):  # GEOS reads NaN; it is refused later
         try:
             geoms = shapely.from_wkb(np.array(raw, dtype=object), on_invalid="raise")
         except (shapely.errors.ShapelyError, ValueError, TypeError) as exc:
@@ -110,17 +113,42 @@ def decode_sets(blobs: list[bytes], where: str = "set") -> list[BaseGeometry]:
         raise ProtocolError(f"{where}: an empty polygon (the empty set is MULTIPOLYGON EMPTY)")
     if (length != np.array([len(b) for b in raw])).any():
         raise ProtocolError(f"{where}: WKB of the wrong length (trailing bytes, or Z or M coordinates)")
-    for n, key, g in zip(todo, _content_keys(geoms, kind), geoms):
-        seen = _VALID.get(key)
-        if seen is not None:
-            out[n] = seen
+    return list(zip(geoms, _content_keys(geoms, kind)))
+
+
+def decode_sets(blobs: list[bytes], where: str = "set") -> list[BaseGeometry]:
+    """The sets of a message from their WKB, each checked (module docstring), looked up
+    in and added to the cache of valid sets one by one in the order given (that of the
+    JSON codec: see :func:`_content_keys`), as the JSON codec does."""
+    out: list[BaseGeometry | None] = [None] * len(blobs)
+    todo: list[tuple[int, bytes, bytes, bytes | None]] = []  # (index, WKB, digest, key if known)
+    for n, b in enumerate(blobs):
+        if b == EMPTY_WKB:
+            out[n] = MultiPolygon()  # as GeoJSON's empty set: a new one, never cached
             continue
-        if shapely.get_num_coordinates(g) > MAX_VERTICES:
-            raise ProtocolError(f"{where}: more than {MAX_VERTICES} vertices")
-        if not np.isfinite(shapely.get_coordinates(g)).all():
-            raise ProtocolError(f"{where}: a coordinate that is not finite")
-        if not g.is_valid:
-            raise ProtocolError(f"{where}: invalid polygon ({shapely.is_valid_reason(g)})")
-        _VALID.put(key, g)
+        if not isinstance(b, bytes) or _HEADERS.get(b[:5]) is None:
+            raise ProtocolError(f"{where}: expected a little-endian ISO WKB Polygon or MultiPolygon, 2D")
+        d = hashlib.blake2b(b, digest_size=16).digest()
+        todo.append((n, b, d, _KEYS.get(d)))
+    # What the cache may not hold is parsed in one call; a set that leaves the cache
+    # while this message is read (a put evicts it) is parsed when its turn comes.
+    first = [i for i, t in enumerate(todo) if t[3] is None or t[3] not in _VALID]
+    parsed = dict(zip(first, _parse([todo[i][1] for i in first], where))) if first else {}
+    for i, (n, b, d, key) in enumerate(todo):
+        if key is None:
+            key = parsed[i][1]
+        g = _VALID.get(key)
+        if g is None:
+            if i not in parsed:
+                parsed[i] = _parse([b], where)[0]
+            g = parsed[i][0]
+            if shapely.get_num_coordinates(g) > MAX_VERTICES:
+                raise ProtocolError(f"{where}: more than {MAX_VERTICES} vertices")
+            if not np.isfinite(shapely.get_coordinates(g)).all():
+                raise ProtocolError(f"{where}: a coordinate that is not finite")
+            if not g.is_valid:
+                raise ProtocolError(f"{where}: invalid polygon ({shapely.is_valid_reason(g)})")
+            _VALID.put(key, g)
+        _remember(d, key)
         out[n] = g
     return out  # type: ignore[return-value]

@@ -285,3 +285,20 @@ def test_any_damage_to_a_payload_is_a_protocol_error_or_a_valid_estimate(data):
     for g in [msg.undetected, *msg.targets.values()]:
         assert g.is_valid and g.geom_type in ("Polygon", "MultiPolygon")
         assert np.isfinite(shapely.get_coordinates(g)).all()
+
+
+def test_a_set_that_recurs_is_parsed_once_and_one_that_left_the_cache_is_parsed_again(monkeypatch):
+    import setfleet.protocol.wkb as W
+    from setfleet.protocol.geojson import _VALID
+
+    calls = []
+    parse = W._parse
+    monkeypatch.setattr(W, "_parse", lambda raw, where: calls.append(len(raw)) or parse(raw, where))
+    g = Point(11.1, 12.2).buffer(3.3)
+    msg = estimate(undetected=g, targets={0: g, 1: Point(1.5, 2.5).buffer(1.25)})
+    first = Estimate.decode(msg.encode())
+    again = Estimate.decode(msg.encode())
+    assert calls == [3] and again.undetected is first.undetected is first.targets[0]  # one call, then known
+    _VALID._sets.clear()  # gone from the cache (as an eviction would): parsed anew, the same set
+    third = Estimate.decode(msg.encode())
+    assert calls == [3, 3] and third.undetected is not first.undetected and third.undetected.equals(g)
