@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import resource
 import sys
 import time
@@ -79,6 +80,11 @@ def main(prog: str, make_actor: Callable[[Scenario, argparse.Namespace], Actor],
                 **getattr(actor, "stats", lambda: {})(),
             }
             Path(args.stats).write_text(json.dumps(stats), encoding="utf-8")
-    if actor.done or getattr(actor, "until_stopped", False):
-        return 0
-    return 130  # stopped by a signal before the end of the run
+    rc = 0 if actor.done or getattr(actor, "until_stopped", False) else 130  # 130: stopped before the end
+    if not bus.closed_cleanly:
+        # Zenoh's threads are still blocked behind a dead link: leave without them.
+        logging.warning("%s: the Zenoh session did not close in time; leaving anyway", prog)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(rc)
+    return rc

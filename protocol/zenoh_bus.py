@@ -41,6 +41,7 @@ TICK_S = 0.005  # how often an idle actor is told the time in realtime mode (dea
 # In lockstep nothing waits on the clock but timeouts of seconds: a process that woke
 # every 5 ms for nothing cost a 24-UAV fleet about a tenth of its CPU.
 LOCKSTEP_TICK_S = 0.1
+CLOSE_S = 1.0  # at most this long to undeclare and close the session once stopped
 
 
 @dataclass
@@ -73,6 +74,16 @@ def session_config(opts: ZenohOptions) -> zenoh.Config:
     return conf
 
 
+def close_within(what, timeout_s: float) -> bool:
+    """Run ``what`` (a callable, or a session's ``close``) on a thread for at most
+    ``timeout_s``; False if it was still blocked then (the caller should ``os._exit``)."""
+    fn = what.close if hasattr(what, "close") else what
+    t = threading.Thread(target=fn, daemon=True, name="zenoh-close")
+    t.start()
+    t.join(timeout_s)
+    return not t.is_alive()
+
+
 def run_key() -> bytes | None:
     k = os.environ.get(RUN_KEY_ENV)
     return bytes.fromhex(k) if k else None
@@ -102,6 +113,7 @@ class ZenohBus:
         self.session: zenoh.Session | None = None
         self.unauthenticated = 0
         self.started_at: float | None = None
+        self.closed_cleanly = True
 
     # --- callbacks: enqueue only ----------------------------------------------------
     def _on_sample(self, sample: zenoh.Sample) -> None:
@@ -141,20 +153,26 @@ class ZenohBus:
     def run(self) -> None:
         self.actor.clock = time.time
         prefix = keys.prefix(self.run_id)
-        with zenoh.open(session_config(self.opts)) as session:
-            self.session = session
+        session = zenoh.open(session_config(self.opts))
+        self.session = session
+        subs, live_sub, token = [], None, None
+        try:
             subs = [session.declare_subscriber(f"{prefix}/{p}", self._on_sample) for p in self.actor.subscriptions()]
             live_sub = session.liveliness().declare_subscriber(f"{prefix}/alive/**", self._on_liveliness, history=True)
             # The token comes after the subscribers: whoever sees it can already reach us.
             token = session.liveliness().declare_token(keys.full(self.run_id, keys.alive(self.actor.name)))
-            try:
-                self._loop()
-            finally:
-                token.undeclare()
-                live_sub.undeclare()
-                for s in subs:
-                    s.undeclare()
-                self.session = None
+            self._loop()
+        finally:
+            self.session = None
+
+            def teardown() -> None:
+                for d in ([token] if token is not None else []) + ([live_sub] if live_sub is not None else []) + subs:
+                    d.undeclare()
+                session.close()
+
+            # On a dead link Zenoh's close can block for seconds (eclipse-zenoh/zenoh
+            # issue 2675): a process told to stop leaves within CLOSE_S regardless.
+            self.closed_cleanly = close_within(teardown, CLOSE_S)
 
     def _loop(self) -> None:
         required = set(self.actor.required_peers()) | set(self.extra_required)

@@ -31,11 +31,13 @@ from setfleet.protocol.scenario import load_scenario as _load
 from setfleet.tools.runlog import summary as S
 from setfleet.tools.runlog.audit import audit
 from setfleet.tools.runlog.mcaplog import iter_messages
+from setfleet.tools.runtime.hosts import HostPlan, HostsError
+from setfleet.tools.runtime.hosts import resolve as resolve_hosts
 from setfleet.tools.runtime.progress import StepBar
 from setfleet.tools.runtime.supervisor import SupervisorError
 
 __all__ = [
-    "Plan", "PlanContext", "Planner", "ProtocolError", "RunResult", "Scenario", "ScenarioError", "SetfleetError",
+    "HostPlan", "HostsError", "Plan", "PlanContext", "Planner", "ProtocolError", "RunResult", "Scenario", "ScenarioError", "SetfleetError",
     "SupervisorError", "builtin_names", "load_scenario", "rollout", "run",
 ]
 
@@ -96,7 +98,8 @@ class RunResult:
 def run(scenario: Scenario, out: str | Path | None = None, *, executor: str = "inprocess", run_id: str | None = None,
         rrd: bool = True, progress: bool = False, realtime: bool = False, time_scale: float = 1.0,
         spawn: bool = False, rerun_connect: str | None = None, listen: Sequence[str] = (),
-        connect: Sequence[str] = (), config: str | None = None, mode: str | None = None) -> RunResult:
+        connect: Sequence[str] = (), config: str | None = None, mode: str | None = None,
+        hosts: "int | str | HostPlan | None" = None, router_restarts: int | None = None) -> RunResult:
     """Run ``scenario`` into ``out`` (default ``runs/<name>``) and audit its log.
 
     ``executor``: ``"inprocess"`` (every actor in this process, deterministic) or
@@ -104,7 +107,10 @@ def run(scenario: Scenario, out: str | Path | None = None, *, executor: str = "i
     ``recording.rrd`` from the log after the run. ``spawn`` / ``rerun_connect``: stream
     to a Rerun viewer as the run goes. ``realtime``, ``time_scale`` and the Zenoh
     options (``listen``, ``connect``, ``config``, ``mode``) are those of ``setfleet run``
-    and need ``executor="processes"``. Raises :class:`ScenarioError` before anything
+    and need ``executor="processes"``. ``hosts``: spread the fleet over hosts, each
+    behind its own Zenoh router (a number of hosts on 127.0.0.1, a hosts file, or a
+    :class:`HostPlan`; see :mod:`setfleet.tools.runtime.hosts`), ``router_restarts``
+    how many times a router that dies is started again. Raises :class:`ScenarioError` before anything
     starts if the scenario's planner cannot be built, :class:`SupervisorError` if the
     fleet fails.
     """
@@ -114,6 +120,13 @@ def run(scenario: Scenario, out: str | Path | None = None, *, executor: str = "i
         raise ValueError("realtime needs executor='processes' (in-process runs are lockstep)")
     if time_scale <= 0:
         raise ValueError("time_scale must be > 0")
+    if hosts is not None:
+        if executor != "processes":
+            raise HostsError("hosts need executor='processes' (in-process runs have no network)")
+        if listen or connect or mode:
+            raise HostsError("hosts lay out every endpoint themselves: no listen, connect or mode with them")
+        if not isinstance(hosts, HostPlan):
+            hosts = resolve_hosts(hosts, scenario.uavs.count)
     check_planner(scenario)
     out = Path(out or f"runs/{scenario.name}")
     out.mkdir(parents=True, exist_ok=True)
@@ -143,7 +156,7 @@ def run(scenario: Scenario, out: str | Path | None = None, *, executor: str = "i
 
         opts = argparse.Namespace(mode=mode, connect=list(connect), config=config, listen=list(listen),
                                   realtime=realtime, time_scale=time_scale, spawn=spawn, rerun_connect=rerun_connect,
-                                  no_rrd=not rrd, quiet=not progress)
+                                  no_rrd=not rrd, quiet=not progress, hosts=hosts, router_restarts=router_restarts)
         res = run_processes(scenario, out, run_id, opts)
         extra = {"executor": "processes", "messages_published": res.published, "messages_recorded": res.recorded,
                  "rejected": res.rejected, "geometry_repairs": res.repairs, "unauthenticated": res.unauthenticated,

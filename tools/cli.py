@@ -29,6 +29,11 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
     """The Zenoh flags of every process, which ``setfleet run`` passes on, and the run id."""
     add_zenoh_flags(p)
     p.add_argument("--run-id", metavar="ID", help="the run id: keys are setfleet/<ID>/... (default: random)")
+    p.add_argument("--hosts", metavar="N|FILE",
+                   help="spread the fleet over N hosts on 127.0.0.1, or the hosts of a TOML file, each behind its "
+                        "own Zenoh router (docs/hosts.md)")
+    p.add_argument("--router-restarts", type=int, metavar="N",
+                   help="with --hosts: start a router that dies again up to N times (default 3)")
 
 
 def cmd_run(args) -> int:
@@ -45,11 +50,17 @@ def cmd_run(args) -> int:
     if args.time_scale <= 0:
         print("setfleet run: --time-scale must be > 0", file=sys.stderr)
         return 2
+    if args.router_restarts is not None and (args.router_restarts < 0 or args.hosts is None):
+        print("setfleet run: --router-restarts needs --hosts and a count >= 0", file=sys.stderr)
+        return 2
     try:
         res = api.run(sc, out, executor=args.executor, run_id=run_id, rrd=not args.no_rrd, progress=not args.quiet,
                       realtime=args.realtime, time_scale=args.time_scale, spawn=args.spawn,
                       rerun_connect=args.rerun_connect, listen=args.listen, connect=args.connect, config=args.config,
-                      mode=args.mode)
+                      mode=args.mode, hosts=args.hosts, router_restarts=args.router_restarts)
+    except api.HostsError as exc:
+        print(f"setfleet run: {exc}", file=sys.stderr)
+        return 2
     except api.SupervisorError as exc:
         print(f"setfleet run: {exc}", file=sys.stderr)
         return 1

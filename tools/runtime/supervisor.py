@@ -12,6 +12,7 @@ here, when the UAV has published its fused sets of the step before.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import queue
@@ -30,7 +31,8 @@ import zenoh
 from setfleet.protocol import keys
 from setfleet.protocol.errors import SetfleetError
 from setfleet.protocol.net import free_port
-from setfleet.protocol.zenoh_bus import RUN_KEY_ENV, ZenohOptions, session_config
+from setfleet.protocol.zenoh_bus import CLOSE_S, RUN_KEY_ENV, ZenohOptions, close_within, session_config
+from setfleet.tools.runtime.hosts import ROUTER_RESTARTS, HostPlan, HostWatch, router_argv, wait_listening
 from setfleet.tools.runtime.progress import StepBar
 from setfleet.protocol.scenario import Scenario
 
@@ -39,10 +41,20 @@ KILL_GRACE_S = 0.2  # between a UAV halting (or pausing) and its SIGKILL (or SIG
 _STEP = re.compile(rb'^\{"step":(\d{1,9}),')  # our encoders put the step first
 ESCALATION_S = (3.0, 2.0)  # after SIGINT, after SIGTERM
 RECORDER_FINISH_S = 120.0  # after the last step, for the recorder to empty its queue
+ROUTER_UP_S = 10.0  # for a host's router to accept connections
 
 
 class SupervisorError(SetfleetError, RuntimeError):
     pass
+
+
+class _Abort(Exception):
+    pass
+
+
+def _write_pids(out: Path, procs: list) -> None:
+    pids = {p.name: p.popen.pid for p in procs if p.popen is not None}
+    (out / "pids.json").write_text(json.dumps(pids, indent=1), encoding="utf-8")
 
 
 @dataclass
@@ -54,6 +66,9 @@ class Proc:
     log_path: Path | None = None
     stopped: bool = False  # SIGSTOPped by a freeze
     killed: bool = False  # SIGKILLed by a fault
+    host: str | None = None  # with --hosts: the host it runs on
+    router: bool = False  # a host's Zenoh router (started first, stopped last)
+    restarts: int = 0
 
 
 @dataclass
@@ -73,6 +88,9 @@ def plan_processes(sc: Scenario, out: Path, run_id: str, args) -> tuple[list[Pro
     """The launch description, and the options of the supervisor's own session."""
     scen_path = out / "scenario.toml"
     scen_path.write_text(sc.to_toml(), encoding="utf-8")
+    plan: HostPlan | None = getattr(args, "hosts", None)
+    if plan is not None:
+        return plan_hosts(sc, out, scen_path, run_id, args, plan)
     mode = getattr(args, "mode", None)
     user_connect = list(getattr(args, "connect", []) or [])
     config = getattr(args, "config", None)
@@ -115,6 +133,47 @@ def plan_processes(sc: Scenario, out: Path, run_id: str, args) -> tuple[list[Pro
     return procs, ZenohOptions([], connect, config, mode)
 
 
+def plan_hosts(sc: Scenario, out: Path, scen_path: Path, run_id: str, args, plan: HostPlan) -> tuple[list[Proc], ZenohOptions]:
+    """With --hosts: a router per host, first; every other process a client of its host's."""
+    config = getattr(args, "config", None)
+    py = sys.executable
+    procs = [Proc(f"router/{h.name}", router_argv(plan, h, py), True, host=h.name, router=True) for h in plan.hosts]
+
+    def common(name: str) -> list[str]:
+        h = plan.host_of(name)
+        a = ["--scenario", str(scen_path), "--run-id", run_id, "--stats", str(out / "stats" / f"{name.replace('/', '-')}.json"),
+             "--mode", "client", "--connect", h.router]
+        if config:
+            a += ["--config", config]
+        if getattr(args, "realtime", False):
+            a += ["--realtime", repr(sc.period_s * getattr(args, "time_scale", 1.0))]
+        return a + ["--require", "supervisor"]
+
+    procs.append(Proc("world", [py, "-m", "setfleet.world", *common("world")], True, host=plan.ground.name))
+    procs.append(Proc("recorder", [py, "-m", "setfleet.tools.runtime.recorder", "--out", str(out), "--until-stopped", "--no-rrd",
+                                   *common("recorder")], True, host=plan.ground.name))
+    for i in range(sc.uavs.count):
+        name = f"uav/{i}"
+        procs.append(Proc(name, [py, "-m", "setfleet.agents", "--uav", str(i), *common(name)], False, host=plan.host_of(name).name))
+    return procs, ZenohOptions([], [plan.ground.router], config, "client")
+
+
+def _host_watch(plan: HostPlan, procs: list[Proc], out: Path, env: dict, args) -> HostWatch:
+    def respawn(p: Proc) -> None:
+        _spawn(p, out, env, append=True)
+        _write_pids(out, procs)
+
+    restarts = getattr(args, "router_restarts", None)
+    return HostWatch(plan, procs, respawn, ROUTER_RESTARTS if restarts is None else restarts)
+
+
+def _spawn(p: Proc, out: Path, env: dict, append: bool = False) -> None:
+    p.log_path = out / "logs" / f"{p.name.replace('/', '-')}.log"
+    with open(p.log_path, "ab" if append else "wb") as logf:
+        p.popen = subprocess.Popen(p.argv, stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                   env=env, start_new_session=True)
+
+
 def run_processes(sc: Scenario, out: Path, run_id: str, args) -> ProcessesResult:
     out = Path(out)
     (out / "logs").mkdir(parents=True, exist_ok=True)
@@ -129,17 +188,27 @@ def run_processes(sc: Scenario, out: Path, run_id: str, args) -> ProcessesResult
     env.setdefault("PYTHONUNBUFFERED", "1")
     t0 = time.perf_counter()
     quiet = getattr(args, "quiet", False)
-    for p in procs:
-        p.log_path = out / "logs" / f"{p.name.replace('/', '-')}.log"
-        with open(p.log_path, "wb") as logf:
-            p.popen = subprocess.Popen(p.argv, stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                       env=env, start_new_session=True)
-    (out / "pids.json").write_text(json.dumps({p.name: p.popen.pid for p in procs}, indent=1), encoding="utf-8")
+    plan: HostPlan | None = getattr(args, "hosts", None)
     error: str | None = None
     interrupted = False
     progress = Progress()
     try:
-        error = _supervise(sc, run_id, procs, own, quiet, progress)
+        # The routers first: a client session fails at once if its router is not there.
+        for p in procs:
+            if p.router:
+                _spawn(p, out, env)
+        for p in procs:
+            if p.router and not wait_listening(plan.host(p.host).router, ROUTER_UP_S, lambda: p.popen.poll() is None):
+                error = f"the router of {plan.host(p.host).describe()} did not come up; see {p.log_path}"
+                raise _Abort
+        for p in procs:
+            if not p.router:
+                _spawn(p, out, env)
+        _write_pids(out, procs)
+        error = _supervise(sc, run_id, procs, own, quiet, progress,
+                           _host_watch(plan, procs, out, env, args) if plan else None)
+    except _Abort:
+        pass
     except KeyboardInterrupt:
         interrupted = True
     except zenoh.ZError as exc:
@@ -178,7 +247,8 @@ class Progress:
         return (self.last_at - self.first_at) / (self.last_step - self.first_step) * steps
 
 
-def _supervise(sc: Scenario, run_id: str, procs: list[Proc], own: ZenohOptions, quiet: bool, progress: Progress) -> str | None:
+def _supervise(sc: Scenario, run_id: str, procs: list[Proc], own: ZenohOptions, quiet: bool, progress: Progress,
+               hosts: HostWatch | None = None) -> str | None:
     by_name = {p.name: p for p in procs}
     kills = {k.uav: k.at_step for k in sc.faults.kills}
     freezes = {f.uav: f for f in sc.faults.freezes}
@@ -189,7 +259,7 @@ def _supervise(sc: Scenario, run_id: str, procs: list[Proc], own: ZenohOptions, 
     kill_due: dict[int, float] = {}  # uav -> when to SIGKILL it (it has halted)
     stop_due: dict[int, float] = {}  # uav -> when to SIGSTOP it (it has paused)
     # Our own session opens only now, after every child is spawned.
-    with zenoh.open(session_config(own)) as session, StepBar(sc.steps, enabled=not quiet) as bar:
+    with _closing(zenoh.open(session_config(own))) as session, StepBar(sc.steps, enabled=not quiet) as bar:
         # States are small and say where each UAV is; a kill needs to see the fused
         # sets of the step before, so only those UAVs' fused keys are taken too.
         def enqueue(sample) -> None:
@@ -205,6 +275,13 @@ def _supervise(sc: Scenario, run_id: str, procs: list[Proc], own: ZenohOptions, 
                 q.put((keys.full(run_id, name[len("alive/"):] + "/up"), b""))
 
         subs.append(session.liveliness().declare_subscriber(keys.full(run_id, "alive/uav/*"), on_alive, history=True))
+        if hosts is not None:
+            def on_token(sample) -> None:
+                name = keys.relative(run_id, str(sample.key_expr)) or ""
+                if name.startswith("alive/"):
+                    hosts.on_token(name[len("alive/"):], sample.kind == zenoh.SampleKind.PUT)
+
+            subs.append(session.liveliness().declare_subscriber(keys.full(run_id, "alive/**"), on_token, history=True))
         token = session.liveliness().declare_token(keys.full(run_id, keys.alive("supervisor")))
         while True:
             try:
@@ -257,9 +334,11 @@ def _supervise(sc: Scenario, run_id: str, procs: list[Proc], own: ZenohOptions, 
                     del stop_due[uav]
             for p in procs:
                 rc = p.popen.poll()
-                if rc is not None and p.required and rc != 0:
+                if rc is not None and p.required and rc != 0 and not p.router:
                     return f"{p.name} exited with status {rc} before the run ended; see {p.log_path}"
-            fleet_done = all(p.popen.poll() is not None for p in procs if p.name != "recorder")
+            fleet_done = all(p.popen.poll() is not None for p in procs if p.name != "recorder" and not p.router)
+            if hosts is not None and (err := hosts.check(steps_seen, sc.steps - 1, finished=fleet_done)):
+                return err
             if fleet_done:
                 # Everyone who publishes is gone (and lingered to flush): the recorder
                 # is stopped by _shutdown, in order, with what is in its queue.
@@ -268,6 +347,15 @@ def _supervise(sc: Scenario, run_id: str, procs: list[Proc], own: ZenohOptions, 
             if time.monotonic() - last_progress > STALL_TIMEOUT_S and not any(p.stopped for p in procs):
                 seen = ", ".join(f"uav {u} at {k}" for u, k in sorted(steps_seen.items())) or "nothing"
                 return f"no progress for {STALL_TIMEOUT_S:.0f} s (states seen: {seen}); see the logs in {procs[0].log_path.parent}"
+
+
+@contextlib.contextmanager
+def _closing(session):
+    """The supervisor's session, closed within CLOSE_S even behind a dead link."""
+    try:
+        yield session
+    finally:
+        close_within(session, CLOSE_S)
 
 
 def _signal(p: Proc, sig: int) -> None:
@@ -290,16 +378,17 @@ def _shutdown(procs: list[Proc], interrupted: bool = False) -> None:
     the Rerun recording as it goes): it is given the time it needs. After a Ctrl-C or an
     error, the escalation is quick: a second signal makes it finish at once.
     """
-    fleet = [p for p in procs if p.name != "recorder"]
+    fleet = [p for p in procs if p.name != "recorder" and not p.router]
     recorder = [p for p in procs if p.name == "recorder"]
-    for group in (fleet, recorder):
+    routers = [p for p in procs if p.router]  # last: the others leave over them
+    for group in (fleet, recorder, routers):
         for p in group:
-            if p.stopped:
+            if p.stopped and p.popen is not None:
                 _signal(p, signal.SIGCONT)
                 p.stopped = False
         first = RECORDER_FINISH_S if (group is recorder and not interrupted) else ESCALATION_S[0]
         for sig, wait in ((signal.SIGINT, first), (signal.SIGTERM, ESCALATION_S[1]), (signal.SIGKILL, 5.0)):
-            alive = [p for p in group if p.popen.poll() is None]
+            alive = [p for p in group if p.popen is not None and p.popen.poll() is None]
             if not alive:
                 break
             for p in alive:
@@ -331,7 +420,7 @@ def _collect(out: Path, procs: list[Proc], wall: float, startup: float | None) -
         recorded=stats.get("recorder", {}).get("recorded", 0),
         rejected=dict(rejected),
         repairs=dict(repairs),
-        exit_codes={p.name: p.popen.returncode for p in procs},
+        exit_codes={p.name: p.popen.returncode for p in procs if p.popen is not None},
         unauthenticated=sum(s.get("unauthenticated", 0) for s in stats.values()),
         stats=stats,
     )
