@@ -2,7 +2,8 @@
 
 Each kind lives in its own module with ``add_arguments(parser)`` and ``main(args)``:
 ``quality`` (planners against baselines and the coverage bound), ``speed`` (realtime
-factor, phases, bytes, scaling) and ``faults`` (the fault matrix).
+factor, phases, bytes, scaling), ``faults`` (the fault matrix) and ``network``
+(transport faults between hosts, through a TCP fault proxy).
 """
 
 from __future__ import annotations
@@ -13,11 +14,12 @@ KINDS = {
     "quality": "setfleet.tools.bench.quality",
     "speed": "setfleet.tools.bench.speed",
     "faults": "setfleet.tools.bench.faults",
+    "network": "setfleet.tools.bench.network",
 }
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("bench", help="benchmarks: quality, speed, faults")
+    p = sub.add_parser("bench", help="benchmarks: quality, speed, faults, network")
     kinds = p.add_subparsers(dest="kind", required=True)
     for kind, module in KINDS.items():
         try:
