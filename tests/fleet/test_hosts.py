@@ -127,7 +127,12 @@ def reference_log(tmp_path_factory):
 def test_network_row(row, tmp_path, reference_log):
     res = run_row(row, tmp_path, reference_log, "paper-moving", STEPS, AT, "lawnmower", timeout=240)
     assert res.violations == 0 and res.checks > 0
-    if row.kind in ("none", "latency", "bandwidth") or (row.kind == "stall" and row.value is not None and row.value < 5):
+    if row.realtime:
+        # Deadlines, not barriers: the world steps on, UAV 1's sets come late and are
+        # fused stale, and nothing is ever wrong.
+        assert res.exit == "ok", res.exit
+        assert res.steps_completed == STEPS
+    elif row.kind in ("none", "latency", "bandwidth") or (row.kind == "stall" and row.value is not None and row.value < 5):
         # Slower, never lossy: lockstep waits, and the log is the in-process one.
         assert res.exit == "ok", res.exit
         assert res.lost_on_wire == 0 and res.lost_from_log == 0 and res.steps_completed == STEPS

@@ -42,6 +42,7 @@ class NetRow:
     value: float | None = None  # seconds of latency or stall (None: for ever), bytes/s
     restarts: int | None = None  # --router-restarts
     expect_ok: bool = True
+    realtime: bool = False  # --realtime --time-scale 0.25: deadlines instead of barriers
 
 
 ROWS: tuple[NetRow, ...] = (
@@ -49,6 +50,7 @@ ROWS: tuple[NetRow, ...] = (
     NetRow("latency 50 ms", "latency", 0.05),
     NetRow("bandwidth 1 MB/s", "bandwidth", 1_000_000),
     NetRow("stall 2 s", "stall", 2.0),
+    NetRow("realtime, stall 2 s", "stall", 2.0, realtime=True),
     NetRow("stall 8 s (past the 5 s lease)", "stall", 8.0),
     NetRow("reset", "reset"),
     NetRow("router killed, restarted", "router-kill"),
@@ -69,6 +71,7 @@ class NetResult:
     lost_from_log: int
     wall_s: float
     stop_s: float | None  # after the fault, for a run that ends with an error: until it ended
+    stale_fused: int = 0  # estimates fused late (links "delayed"), in realtime: the deadlines missed
 
 
 def hosts_file(path: Path, ground_port: int, air_port: int, uplink: str) -> Path:
@@ -137,6 +140,8 @@ def run_row(row: NetRow, out: Path, ref: dict | None = None, base: str = "paper-
            "--hosts", str(hosts_file(out / "hosts.toml", ground, air, proxy.endpoint)), "--run-id", run_id]
     if row.restarts is not None:
         cmd += ["--router-restarts", str(row.restarts)]
+    if row.realtime:
+        cmd += ["--realtime", "--time-scale", "0.25"]
     t0 = time.monotonic()
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     conf = zenoh.Config()
@@ -179,8 +184,10 @@ def run_row(row: NetRow, out: Path, ref: dict | None = None, base: str = "paper-
     exit_ = "ok" if p.returncode == 0 else (err.strip().splitlines() or [str(p.returncode)])[-1].removeprefix("setfleet run: ")
     if summ is None and p.returncode == 0:
         exit_ = "no summary"
+    stale = sum(1 for (key, _), msgs in mine.items() if key.endswith("/fused") for m in msgs
+                for link in m["links"] if link["status"] == "delayed")
     return NetResult(row.name, exit_, len(rep.violations), rep.checks, len({k for (key, k) in mine if key == "world/truth"}),
-                     recovery, published - recorded, lost_log, wall, stop_s)
+                     recovery, published - recorded, lost_log, wall, stop_s, stale)
 
 
 def _fmt(x, spec=".2f"):
@@ -189,8 +196,8 @@ def _fmt(x, spec=".2f"):
 
 def table(results: list[list[NetResult]]) -> str:
     """One line per row, medians (and ranges) over its repeats."""
-    head = ("| fault | recovery s | steps completed | lost on the wire | lost from the log | violations | exit |\n"
-            "|---|---|---|---|---|---|---|")
+    head = ("| fault | recovery s | steps completed | lost on the wire | lost from the log | stale sets fused | violations | exit |\n"
+            "|---|---|---|---|---|---|---|---|")
     lines = [head]
     for reps in results:
         r0 = reps[0]
@@ -203,7 +210,7 @@ def table(results: list[list[NetResult]]) -> str:
             ex += f" (after {statistics.median(stop):.1f} s)"
         med = lambda f: statistics.median(f(r) for r in reps)  # noqa: E731
         lines.append(f"| {r0.fault} | {rec_s} | {med(lambda r: r.steps_completed):g} | {med(lambda r: r.lost_on_wire):g} | "
-                     f"{med(lambda r: r.lost_from_log):g} | {max(r.violations for r in reps)} of {med(lambda r: r.checks):g} | {ex} |")
+                     f"{med(lambda r: r.lost_from_log):g} | {med(lambda r: r.stale_fused):g} | {max(r.violations for r in reps)} of {med(lambda r: r.checks):g} | {ex} |")
     return "\n".join(lines)
 
 
