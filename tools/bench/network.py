@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import statistics
 import subprocess
@@ -204,8 +205,9 @@ def table(results: list[list[NetResult]]) -> str:
         rec = [r.recovery_s for r in reps if r.recovery_s is not None]
         rec_s = "-" if not rec else (f"{statistics.median(rec):.2f}" + (f" ({min(rec):.2f} - {max(rec):.2f})" if len(rec) > 1 else ""))
         stop = [r.stop_s for r in reps if r.stop_s is not None]
-        exits = sorted({r.exit for r in reps})
-        ex = "; ".join(e if len(e) < 90 else e[:87] + "..." for e in exits)
+        # The ports differ from run to run: the table names the host alone.
+        exits = sorted({re.sub(r" \(router [^)]*\)", "", re.sub(r" \(see [^)]*\)", "", r.exit)) for r in reps})
+        ex = "; ".join(e if len(e) < 110 else e[:107] + "..." for e in exits)
         if stop:
             ex += f" (after {statistics.median(stop):.1f} s)"
         med = lambda f: statistics.median(f(r) for r in reps)  # noqa: E731

@@ -258,9 +258,12 @@ class HostWatch:
             if waiting and not any(m in self.visible for m in waiting):
                 since = self.down_since.setdefault(h.name, now)
                 if finished or now - since >= self.down_s:
-                    steps = ", ".join(f"uav {m[4:]} at step {steps_seen.get(int(m[4:]), -1)}" for m in waiting if m.startswith("uav/"))
-                    return (f"{h.describe()} is lost: {', '.join(waiting)} unreachable for {now - since:.0f} s"
-                            + (f" ({steps})" if steps else "") + "; its router's link is down or its processes gave up")
+                    steps = ", ".join(f"uav {m[4:]} last seen at step {steps_seen.get(int(m[4:]), -1)}"
+                                      for m in waiting if m.startswith("uav/"))
+                    what = ("stopped before the end of the run, cut off from the others" if finished
+                            else f"unreachable for {now - since:.0f} s")
+                    return (f"{h.describe()} is lost: {', '.join(waiting)} {what}" + (f" ({steps})" if steps else "")
+                            + "; its router's link went down")
             elif h.name in self.down_since:
                 self.events.append((now, f"host {h.name} back after {now - self.down_since.pop(h.name):.2f} s"))
         return None
