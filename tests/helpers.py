@@ -108,3 +108,16 @@ def wait_gone(pids, timeout: float = 60) -> set[int]:
 
 def steps_in(path: Path) -> set[int]:
     return {m.json()["step"] for m in iter_messages(path) if m.kind == "truth"}
+
+
+def socket_inodes(pid: int) -> set[str]:
+    """The inodes of a process's sockets, to find its rows in /proc/net/tcp."""
+    inodes = set()
+    for fd in os.listdir(f"/proc/{pid}/fd"):
+        try:
+            link = os.readlink(f"/proc/{pid}/fd/{fd}")
+        except OSError:
+            continue  # closed meanwhile
+        if link.startswith("socket:["):
+            inodes.add(link[8:-1])
+    return inodes

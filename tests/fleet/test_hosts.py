@@ -17,7 +17,7 @@ from setfleet.protocol.net import LOOPBACK
 from setfleet.tools.bench.network import ROWS, Served, hosts_file, reference, run_row
 from setfleet.tools.bench.proxy import FaultProxy
 from setfleet.tools.runlog.logdiff import differences
-from helpers import SETFLEET, free_port, run, scenario_file, summary, wait_gone
+from helpers import SETFLEET, free_port, run, scenario_file, socket_inodes, summary, wait_gone
 
 pytestmark = pytest.mark.slow  # real fleets of processes
 
@@ -26,14 +26,7 @@ STEPS, AT = 20, 6
 
 def _tcp_peers(pid: int) -> set[int]:
     """The remote ports of a process's established TCP connections on 127.0.0.1."""
-    inodes = set()
-    for fd in os.listdir(f"/proc/{pid}/fd"):
-        try:
-            link = os.readlink(f"/proc/{pid}/fd/{fd}")
-        except OSError:
-            continue
-        if link.startswith("socket:["):
-            inodes.add(link[8:-1])
+    inodes = socket_inodes(pid)
     ports = set()
     for line in Path(f"/proc/{pid}/net/tcp").read_text().splitlines()[1:]:
         f = line.split()

@@ -27,6 +27,7 @@ from setfleet.tools.runtime.inprocess import run_inprocess
 from setfleet.tools.runlog.reader import ReplayError, read_log
 from setfleet.tools.viewer.screenshot import colour_fraction, decode_png, find_chromium, is_blank, serve_rrd
 from setfleet.protocol.scenario import load_scenario, with_overrides
+from helpers import socket_inodes
 
 STEPS = 15
 
@@ -143,14 +144,7 @@ def test_not_an_mcap_file_is_refused(tmp_path):
 
 def _listening(pid: int) -> list[tuple[str, int]]:
     """(address, port) of every TCP socket that process ``pid`` listens on."""
-    inodes = set()
-    for fd in os.listdir(f"/proc/{pid}/fd"):
-        try:
-            target = os.readlink(f"/proc/{pid}/fd/{fd}")
-        except OSError:
-            continue
-        if target.startswith("socket:["):
-            inodes.add(target[8:-1])
+    inodes = socket_inodes(pid)
     out = []
     for table, v6 in (("/proc/net/tcp", False), ("/proc/net/tcp6", True)):
         try:
