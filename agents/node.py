@@ -41,7 +41,12 @@ MAX_SET_VERTICES = 256
 MAX_TARGET_VERTICES = 128
 MAX_SET_VERTICES_STATIC = 1500
 SIMPLIFY_TOL_M = 0.25
-WORLD_GONE_S = 3.0  # the world's token gone this long: the run is over for this UAV
+WORLD_GONE_S = 3.0  # realtime: the world's token gone this long, the run is over for this UAV
+# Lockstep: a peer whose token goes without the scenario taking it off (a router restarted,
+# a link stalled past its lease) is waited for this long, and what it sent meanwhile is
+# recovered by the bus: lockstep loses nothing. It is the world's AWAY_S, plus time for
+# the world's own verdict to arrive first.
+AWAY_S = 20.0
 
 
 class UavActor(Actor):
@@ -81,6 +86,7 @@ class UavActor(Actor):
         self.resyncs = 0
         self.resync_lead = 2  # steps ahead of the fleet to rejoin at; doubles on a miss
         self.world_gone_since: float | None = None
+        self.away: dict[int, float] = {}  # lockstep: neighbour -> when its token went, still waited for
         self.skipped = 0  # realtime: steps the world did not serve in time
         # Faults of [faults] that concern this UAV. At a kill it halts after its fused
         # sets of the step before; at a freeze it pauses once its state is out. Either
@@ -145,10 +151,16 @@ class UavActor(Actor):
         return self.clock() + self.links.latency_s(msg.uav, self.uav, msg.step)
 
     def on_tick(self, now_s: float, out: Outbox) -> None:
-        if self.world_gone_since is not None and now_s - self.world_gone_since > WORLD_GONE_S and not self.paused:
+        gone_s = WORLD_GONE_S if self.realtime else AWAY_S
+        if self.world_gone_since is not None and now_s - self.world_gone_since > gone_s and not self.paused:
             log.warning("%s: the world is gone at step %d; stopping", self.name, self.k)
             self.phase = "done"
             return
+        for j in [j for j, t in self.away.items() if now_s - t > AWAY_S]:
+            log.warning("%s: uav/%d unreachable for %.0f s; fusing without it", self.name, j, AWAY_S)
+            del self.away[j]
+            self.live.discard(j)
+            self._try_fuse(out)
         if not self.realtime or self.paused or self.deadline is None:
             return
         if self.phase == "neighbours":
@@ -186,7 +198,11 @@ class UavActor(Actor):
             return
         if alive:
             self.live.add(j)
+            self.away.pop(j, None)
+        elif not self.realtime and self.clock is not None and j in self.live and not self.scenario.faults.scheduled_out(j, self.k):
+            self.away.setdefault(j, self.clock())
         else:
+            self.away.pop(j, None)
             self.live.discard(j)
             self._try_fuse(out)
 

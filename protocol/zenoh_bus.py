@@ -25,6 +25,7 @@ import time
 from dataclasses import dataclass, field
 
 import zenoh
+import zenoh.ext as zext
 
 from setfleet.protocol import keys
 from setfleet.protocol.bus import Actor
@@ -42,6 +43,13 @@ TICK_S = 0.005  # how often an idle actor is told the time in realtime mode (dea
 # every 5 ms for nothing cost a 24-UAV fleet about a tenth of its CPU.
 LOCKSTEP_TICK_S = 0.1
 CLOSE_S = 1.0  # at most this long to undeclare and close the session once stopped
+# Zenoh's reliability holds per link: what is in flight when a link drops (a router
+# restarted, a stall past the lease) is gone. Zenoh's advanced publishers keep their last
+# samples per key, announce their sequence numbers, and advanced subscribers fetch what
+# they missed once the link is back, in order and once. In lockstep a key carries one
+# sample a step, and the fleet waits while a link is down: a few samples cover it.
+CACHE_SAMPLES = 8
+HEARTBEAT_S = 0.5  # sequence numbers announced this often (always: a lost one must be repeated)
 
 
 @dataclass
@@ -109,7 +117,7 @@ class ZenohBus:
         self.hurry = threading.Event()
         self.alive: set[str] = set()
         self.seen: set[str] = set()  # ever alive
-        self.publishers: dict[str, zenoh.Publisher] = {}
+        self.publishers: dict[str, zext.AdvancedPublisher] = {}
         self.session: zenoh.Session | None = None
         self.unauthenticated = 0
         self.started_at: float | None = None
@@ -128,8 +136,9 @@ class ZenohBus:
         full = keys.full(self.run_id, rest)
         pub = self.publishers.get(full)
         if pub is None:
-            pub = self.session.declare_publisher(
-                full, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE
+            pub = zext.declare_advanced_publisher(
+                self.session, full, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE,
+                cache=zext.CacheConfig(CACHE_SAMPLES), sample_miss_detection=zext.MissDetectionConfig(heartbeat=HEARTBEAT_S),
             )
             self.publishers[full] = pub
         att = sign(self.secret, full, payload) if self.secret else None
@@ -157,7 +166,8 @@ class ZenohBus:
         self.session = session
         subs, live_sub, token = [], None, None
         try:
-            subs = [session.declare_subscriber(f"{prefix}/{p}", self._on_sample) for p in self.actor.subscriptions()]
+            subs = [zext.declare_advanced_subscriber(session, f"{prefix}/{p}", self._on_sample, recovery=zext.RecoveryConfig(heartbeat=True))
+                    for p in self.actor.subscriptions()]
             live_sub = session.liveliness().declare_subscriber(f"{prefix}/alive/**", self._on_liveliness, history=True)
             # The token comes after the subscribers: whoever sees it can already reach us.
             token = session.liveliness().declare_token(keys.full(self.run_id, keys.alive(self.actor.name)))

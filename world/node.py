@@ -14,6 +14,7 @@ t0 + k x wall period, with whatever states are in, and each UAV is given a deadl
 
 from __future__ import annotations
 
+import logging
 import time
 
 import numpy as np
@@ -25,10 +26,17 @@ from setfleet.protocol.scenario import Scenario
 from setfleet.world.sensor import SensorModel
 from setfleet.world.targets import Detector, TargetMotion, detect, noise
 
+log = logging.getLogger(__name__)
+
 
 # In realtime mode a UAV must fuse step k by t0 + (k + this) x wall period.
 DEADLINE_FRACTION = 0.75
 MAX_EARLY = 64  # how far ahead a catching-up UAV may announce the step it rejoins at
+# Lockstep: a UAV whose liveliness token goes without the scenario taking it off (a router
+# restarted, a link stalled past its lease) is waited for this long before the world steps
+# on without it. Longer than the supervisor's HOST_DOWN_S, so that a host that never
+# comes back ends the run with the supervisor's error that names it.
+AWAY_S = 15.0
 
 
 class WorldActor(Actor):
@@ -52,9 +60,11 @@ class WorldActor(Actor):
         self.finished = False
         self.step_times: list[float] = []  # seconds per step: measurement only
         self.late_steps = 0  # realtime: steps served more than a period late
+        self.away: dict[int, float] = {}  # lockstep: UAV -> when its token went, still waited for
+        self.waited_out = 0  # UAVs that came back before AWAY_S (measurement)
 
     def stats(self) -> dict:
-        return {"timings": {"world_step": self.step_times}, "late_steps": self.late_steps}
+        return {"timings": {"world_step": self.step_times}, "late_steps": self.late_steps, "waited_out": self.waited_out}
 
     def subscriptions(self) -> list[str]:
         return ["uav/*/state"]
@@ -75,13 +85,25 @@ class WorldActor(Actor):
         i = int(name.split("/")[1])
         if alive:
             self.alive.add(i)
+            if self.away.pop(i, None) is not None:
+                self.waited_out += 1
+                log.warning("world: uav/%d is back at step %d", i, self.k)
+        elif self.wall_period_s is None and self.clock is not None and i in self.alive and not self.scenario.faults.scheduled_out(i, self.k):
+            # Lockstep loses nothing: wait for it (what it sent meanwhile is recovered by
+            # the bus), up to AWAY_S.
+            log.warning("world: uav/%d is unreachable at step %d; waiting up to %.0f s", i, self.k, AWAY_S)
+            self.away.setdefault(i, self.clock())
         else:
-            self.alive.discard(i)
-            self.expected.discard(i)
-            self.states.pop(i, None)
-            for states in self.early.values():
-                states.pop(i, None)
-            self._try_step(out)
+            self._drop(i, out)
+
+    def _drop(self, i: int, out: Outbox) -> None:
+        self.away.pop(i, None)
+        self.alive.discard(i)
+        self.expected.discard(i)
+        self.states.pop(i, None)
+        for states in self.early.values():
+            states.pop(i, None)
+        self._try_step(out)
 
     def on_message(self, key: str, payload: bytes, out: Outbox) -> None:
         msg = self.decode(key, payload)
@@ -105,6 +127,9 @@ class WorldActor(Actor):
             self.reject(key, f"state of step {msg.step} while at step {self.k}")
 
     def on_tick(self, now_s: float, out: Outbox) -> None:
+        for i in [i for i, t in self.away.items() if now_s - t > AWAY_S]:
+            log.warning("world: uav/%d unreachable for %.0f s; stepping on without it", i, AWAY_S)
+            self._drop(i, out)
         if self.wall_period_s is not None and self.t0 is not None and not self.finished:
             if now_s >= self.t0 + self.k * self.wall_period_s:
                 self._try_step(out, on_time=True)

@@ -119,6 +119,13 @@ class Faults:
     latency_ms: float
     jitter_ms: float
 
+    def scheduled_out(self, uav: int, step: int) -> bool:
+        """Whether the scenario itself takes ``uav`` off the bus by step ``step`` + 1 (a kill or
+        a freeze): its disappearance is then the fault being tested, and its peers step on
+        without it. Any other disappearance is the transport's (a router restarted, a link
+        stalled past its lease), which lockstep waits out."""
+        return any(f.uav == uav and f.at_step <= step + 1 for f in self.kills + self.freezes)
+
 
 @dataclass(frozen=True)
 class Scenario:

@@ -125,18 +125,17 @@ def test_network_row(row, tmp_path, reference_log):
         # fused stale, and nothing is ever wrong.
         assert res.exit == "ok", res.exit
         assert res.steps_completed == STEPS
-    elif row.kind in ("none", "latency", "bandwidth") or (row.kind == "stall" and row.value is not None and row.value < 5):
-        # Slower, never lossy: lockstep waits, and the log is the in-process one.
+    elif row.expect_ok:
+        # Slower, never lossy, whatever the link does and for as long as it comes back
+        # (a stall past the lease and a router restarted included): lockstep waits, what
+        # was in flight is recovered, and the log is the in-process one.
         assert res.exit == "ok", res.exit
         assert res.lost_on_wire == 0 and res.lost_from_log == 0 and res.steps_completed == STEPS
+        assert res.same_log
         if row.kind == "stall":
             assert res.recovery_s is not None and res.recovery_s >= 0.8 * row.value
-    elif row.expect_ok:
-        # The link drops: the fleet goes on without UAV 1, which rejoins, or the run
-        # ends with an error that names its host (never a hang, never a wrong set).
-        assert res.exit == "ok" or "host air" in res.exit, res.exit
-        if res.exit == "ok":
-            assert res.steps_completed == STEPS
+        elif row.kind in ("reset", "router-kill"):
+            assert res.recovery_s is not None
     else:
         assert "host air" in res.exit and "is lost" in res.exit, res.exit
         assert res.stop_s is not None and res.stop_s < 60  # bounded: the lease, the UAV's wait, HOST_DOWN_S

@@ -73,6 +73,7 @@ class NetResult:
     wall_s: float
     stop_s: float | None  # after the fault, for a run that ends with an error: until it ended
     stale_fused: int = 0  # estimates fused late (links "delayed"), in realtime: the deadlines missed
+    same_log: bool = False  # every message of the log as in the in-process run, and no other
 
 
 def hosts_file(path: Path, ground_port: int, air_port: int, uplink: str) -> Path:
@@ -188,7 +189,7 @@ def run_row(row: NetRow, out: Path, ref: dict | None = None, base: str = "paper-
     stale = sum(1 for (key, _), msgs in mine.items() if key.endswith("/fused") for m in msgs
                 for link in m["links"] if link["status"] == "delayed")
     return NetResult(row.name, exit_, len(rep.violations), rep.checks, len({k for (key, k) in mine if key == "world/truth"}),
-                     recovery, published - recorded, lost_log, wall, stop_s, stale)
+                     recovery, published - recorded, lost_log, wall, stop_s, stale, mine == ref)
 
 
 def _fmt(x, spec=".2f"):
