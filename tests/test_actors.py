@@ -158,6 +158,87 @@ def test_the_world_rejects_what_does_not_belong_and_steps_without_the_dead():
     assert sent[0][1].served == (0, 1)
 
 
+class Clock:
+    """The wall clock a real transport gives an actor, moved by the test."""
+
+    def __init__(self):
+        self.t = 1000.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def test_in_lockstep_the_world_waits_out_a_token_the_scenario_did_not_take():
+    from setfleet.world.node import AWAY_S
+
+    sc = scenario()
+    w, out, clock = WorldActor(sc), Box(), Clock()
+    w.clock = clock
+    for i in range(3):
+        w.on_message(keys.state(i), state(0, i, sc), out)
+    out.take()
+    w.on_message(keys.state(0), state(1, 0, sc), out)
+    w.on_message(keys.state(1), state(1, 1, sc), out)
+    w.on_peer("uav/2", False, out)  # a router restarted, a link stalled past its lease
+    clock.t += AWAY_S - 1
+    w.on_tick(clock.t, out)
+    assert out.take() == [] and w.k == 1  # still waiting for UAV 2
+    w.on_peer("uav/2", True, out)  # the link is back, and so is what was in flight
+    w.on_message(keys.state(2), state(1, 2, sc), out)
+    sent = out.take()
+    assert [k for k, _ in sent] == [keys.detections(0), keys.detections(1), keys.detections(2), keys.WORLD_TRUTH]
+    assert w.stats()["waited_out"] == 1
+    # Gone for longer than AWAY_S: the world steps on without it.
+    w.on_message(keys.state(0), state(2, 0, sc), out)
+    w.on_message(keys.state(1), state(2, 1, sc), out)
+    w.on_peer("uav/2", False, out)
+    clock.t += AWAY_S + 0.1
+    w.on_tick(clock.t, out)
+    assert [m.served for k, m in out.take() if k == keys.detections(0)] == [(0, 1)]
+
+
+def test_a_kill_or_freeze_of_the_scenario_is_not_waited_for():
+    sc = scenario(**{"faults.kills": [{"uav": 2, "at_step": 1}], "faults.freezes": [{"uav": 1, "at_step": 3, "steps": 2}]})
+    assert sc.faults.scheduled_out(2, 0) and not sc.faults.scheduled_out(1, 0) and sc.faults.scheduled_out(1, 2)
+    w, out = WorldActor(sc), Box()
+    w.clock = Clock()
+    for i in range(3):
+        w.on_message(keys.state(i), state(0, i, sc), out)
+    out.take()
+    w.on_message(keys.state(0), state(1, 0, sc), out)
+    w.on_message(keys.state(1), state(1, 1, sc), out)
+    w.on_peer("uav/2", False, out)  # killed at step 1, as the scenario says: no wait
+    assert [m.served for k, m in out.take() if k == keys.detections(0)] == [(0, 1)]
+
+
+def test_in_lockstep_a_uav_waits_out_a_neighbour_gone_unscheduled():
+    from setfleet.agents.node import AWAY_S
+
+    sc = scenario()
+    uavs = [UavActor(sc, i) for i in range(3)]
+    outs = [Box() for _ in uavs]
+    clock = Clock()
+    for u, o in zip(uavs, outs):
+        u.clock = clock
+        u.start(o)
+        o.take()
+        u.on_message(keys.detections(u.uav), detections_for(sc, u.uav), o)
+    ests = [o.take() for o in outs]
+    u0, out = uavs[0], outs[0]
+    u0.on_message(keys.estimate(1), ests[1][0][1].encode(), out)
+    u0.on_peer("uav/2", False, out)
+    u0.on_peer("world", False, out)
+    clock.t += AWAY_S - 1
+    u0.on_tick(clock.t, out)
+    assert out.take() == [] and not u0.done  # waits for UAV 2, and for the world
+    u0.on_peer("world", True, out)
+    u0.on_peer("uav/2", True, out)
+    u0.on_message(keys.estimate(2), ests[2][0][1].encode(), out)
+    sent = out.take()
+    assert [k for k, _ in sent] == [keys.fused(0), keys.state(0)]
+    assert {l.sender: l.status for l in sent[0][1].links} == {1: "delivered", 2: "delivered"}
+
+
 def test_the_world_finishes_after_its_last_step():
     sc = scenario(steps=2)
     w, out = WorldActor(sc), Box()
