@@ -57,6 +57,19 @@ Pursuit (both)
     same assignment, no two chase the same pocket, a small set is revisited from one
     view and the set of a target lost long ago is swept like Zbar.
 
+Imperfect detectors (issue 12)
+    With ``max_misses`` = q > 0 a place leaves Zbar, or a tentative target's set, only
+    once seen q + 1 times, and what is left of a tentative target after q views is
+    often a sliver along a wall, smaller than a raster cell, so the raster does not see
+    it and no view is worth flying to. Once Zbar is down to ``TENTATIVE_AFTER`` of the
+    town (before, Zbar, which may hide real targets, is worth more), the tentative
+    targets come first: their sets rasterised grown by ``TENTATIVE_GROW_M`` (every cell
+    they touch) and each cell worth ``TENTATIVE_WEIGHT`` of Zbar's. A tentative target
+    is one of Phi's terms until it is confirmed or refuted, and one more view of its
+    last sliver refutes a false alarm (paper-static, p = 0.8, q = 3, 0.05 false alarms,
+    seeds 1-8: false alarms older than 30 steps left unproven at step 200 went from 6 to
+    0, Zbar at 1 % at the same step 138).
+
 Decentralised and deterministic: a UAV decides from its own fused sets and from the
 poses its neighbours published, never from the truth, with no random draw.
 The raster is the planner's own (:mod:`setfleet.agents.raster`): it only steers; the estimator
@@ -88,6 +101,9 @@ STRAIGHT_M = 30.0  # the racetrack's up straights climb this far past their firs
 TOP_MARGIN_M = 5.0  # at the far edge the racetrack rides this far past the last footprint
 TRACK_LOOKAHEAD_M = 20.0  # pure pursuit on a racetrack's straight
 HEADING_TOL = 0.3  # a U-turn starts once the heading is this close to the straight's
+TENTATIVE_AFTER = 0.01  # tentative targets come first once Zbar is this fraction of the free space
+TENTATIVE_WEIGHT = 20.0  # ... each cell of one worth this many of Zbar's
+TENTATIVE_GROW_M = 3.0  # ... rasterised grown by this (a cell's half-diagonal): every cell it touches
 
 
 class SweepPlanner(Planner):
@@ -106,6 +122,7 @@ class SweepPlanner(Planner):
         self.alpha = scenario.planner.alpha
         wx, wy = scenario.sensor.noise_box_m
         self.box_area = 4.0 * wx * wy
+        self.free_area = scenario.free_space.area
         self.grid = Grid(scenario.bounds, CELL_M)
         self.fovs = FovRaster(scenario, self.grid, self.model.sensor)
         self._frame(scenario)
@@ -382,9 +399,20 @@ class SweepPlanner(Planner):
         view, and the set of a target lost long ago is swept like Zbar."""
         weight = self.alpha * zbar.astype(float)
         n = len(ctx.sets.targets)
+        # Once Zbar is down to TENTATIVE_AFTER of the town, the tentative targets (D's
+        # ids seen once, maybe false alarms) come first: see the module.
+        tentative = ctx.sets.tentative or {}
+        refute = bool(tentative) and zbar.sum() * self.grid.cell_area <= TENTATIVE_AFTER * self.free_area
         for j in sorted(ctx.sets.targets):
             z = ctx.sets.targets[j]
-            if z.is_empty or z.area <= self.box_area:
+            if z.is_empty:
+                continue
+            if refute and j in tentative:
+                w = self.grid.window(z.buffer(TENTATIVE_GROW_M))
+                if not w.empty:
+                    weight[w.r0 : w.r1, w.c0 : w.c1] += w.mask * TENTATIVE_WEIGHT
+                continue
+            if z.area <= self.box_area:
                 continue
             w = self.grid.window(z)
             if not w.empty:

@@ -109,6 +109,35 @@ def test_pursuit_goes_for_what_is_left():
     assert plan.turns[0] < 0  # towards the south-east
 
 
+def test_a_tentative_target_left_as_a_sliver_comes_first_once_zbar_is_small():
+    """An imperfect detector: what is left of a tentative target after q views is a sliver
+    smaller than a raster cell. Once Zbar is down to 1 % the UAV heads for it rather than
+    for a confirmed target's larger set; before that, Zbar comes first."""
+    doc = copy.deepcopy(field(2).data)
+    doc["sensor"] = {"detection_probability": 0.8, "max_misses": 2, "false_alarm_rate": 0.05}
+    sc = from_dict(doc)
+    p = SweepPlanner(sc, 0)
+    p.pass_index = len(p.passes)
+    sliver = box(440.0, 100.0, 440.5, 101.0)  # 0.5 m2, south-east of the UAV
+    confirmed = box(300.0, 300.0, 320.0, 320.0)  # a static target's box: nothing to gain there
+    pose = Pose(250.0, 200.0, 0.0)  # heading east
+
+    def plan(zbar, tentative):
+        est = SetEstimate({0: confirmed, 1: sliver}, zbar, None, tentative, frozenset())
+        p.goal = None
+        out = p.plan(PlanContext(0, 50, pose, est, (), sc, SensorModel.from_scenario(sc)))
+        return p.mode, out.turns[0]
+
+    mode, turn = plan(MultiPolygon(), {1: (0, 10)})
+    assert mode == "pursue" and turn < 0 and p.goal is not None  # towards the sliver, to the south-east
+    assert math.dist((p.goal[0] * 8.0, p.goal[1] * 8.0), (440.0, 100.0)) < 41.4
+    plan(MultiPolygon(), {})  # confirmed, both: their sets are their boxes, nothing to pursue
+    assert p.goal is None
+    pocket = box(0.0, 430.0, 70.0, 500.0)  # 4,900 m2 of Zbar, 2 % of the town, to the north-west
+    mode, turn = plan(pocket, {1: (0, 10)})
+    assert turn > 0 and p.goal[1] * 8.0 > 400  # Zbar first
+
+
 def audited(sc, tmp_path):
     res = run_inprocess(sc, tmp_path)
     rep = audit(res.log_path)
