@@ -183,25 +183,39 @@ def _vertex_keys(p: np.ndarray) -> np.ndarray:
     return bits[:, 0] * np.int64(0x9E3779B97F4A7C15 - (1 << 64)) ^ bits[:, 1]
 
 
-def _member(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """x in y, elementwise (np.isin, without its general machinery)."""
-    ys = np.sort(y)
-    i = np.minimum(np.searchsorted(ys, x), len(ys) - 1)
-    return ys[i] == x
+class _Base:
+    """The first set of a fusion, with what every window against it needs: its
+    vertices, their keys, and the keys sorted once (``uniq``, with ``inv`` mapping each
+    vertex to its key there)."""
+
+    __slots__ = ("g", "p", "uniq", "inv")
+
+    def __init__(self, g: BaseGeometry, p: np.ndarray):
+        self.g, self.p = g, p
+        self.uniq, self.inv = np.unique(_vertex_keys(p), return_inverse=True)
+
+    def changed(self, kb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(base's vertices whose key b lacks, b's vertices whose key the base lacks), as
+        masks: ``x not in y`` both ways, with one search of b's keys in the base's."""
+        u = self.uniq
+        i = np.minimum(np.searchsorted(u, kb), len(u) - 1)
+        hit = u[i] == kb
+        present = np.zeros(len(u), dtype=bool)
+        present[i[hit]] = True
+        return ~present[self.inv], ~hit
 
 
-def _window(pa: np.ndarray, ka: np.ndarray, a: BaseGeometry, b: BaseGeometry) -> tuple[float, float, float, float] | None:
-    """A box around where a (vertices pa, keys ka) has points that b lacks, judged by
-    the vertices the two do not share: a's outside b, b's inside a, with their
-    neighbours along the ring (an edge between two shared vertices may cut across).
-    A's own cuts (its vertices inside b, b's outside a) take nothing from b and are
-    left out. None when too much differs for a box to help; () when nothing does."""
-    pb = shapely.get_coordinates(b)
+def _window(a: _Base, b: BaseGeometry, pb: np.ndarray) -> tuple[float, float, float, float] | None:
+    """A box around where a (the base, see :class:`_Base`) has points that b (vertices
+    pb) lacks, judged by the vertices the two do not share: a's outside b, b's inside a,
+    with their neighbours along the ring (an edge between two shared vertices may cut
+    across). A's own cuts (its vertices inside b, b's outside a) take nothing from b and
+    are left out. None when too much differs for a box to help; () when nothing does."""
+    pa = a.p
     n = len(pa) + len(pb)
     if n < WINDOW_MIN_VERTICES:
         return None
-    kb = _vertex_keys(pb)
-    ma, mb = ~_member(ka, kb), ~_member(kb, ka)
+    ma, mb = a.changed(_vertex_keys(pb))
     changed = int(ma.sum() + mb.sum())
     if changed > WINDOW_MAX_CHANGED * n:
         return None
@@ -209,7 +223,7 @@ def _window(pa: np.ndarray, ka: np.ndarray, a: BaseGeometry, b: BaseGeometry) ->
         return ()
     ia, ib = np.flatnonzero(ma), np.flatnonzero(mb)
     ia = ia[~shapely.intersects_xy(b, pa[ia, 0], pa[ia, 1])]
-    ib = ib[shapely.intersects_xy(a, pb[ib, 0], pb[ib, 1])]
+    ib = ib[shapely.intersects_xy(a.g, pb[ib, 0], pb[ib, 1])]
     if not len(ia) and not len(ib):
         return ()
     pts = []
@@ -239,9 +253,24 @@ def near(b: BaseGeometry, a: BaseGeometry) -> BaseGeometry:
     return b if c is None else c
 
 
-def _order_key(g: BaseGeometry) -> tuple[int, bytes]:
-    p = shapely.get_coordinates(g)
+def _order_key(p: np.ndarray) -> tuple[int, bytes]:
+    """The order of the sets of a fusion: by their vertices (p), never by who holds them."""
     return len(p), hashlib.blake2b(p.tobytes(), digest_size=16).digest()
+
+
+def _distinct(sets: tuple[BaseGeometry, ...]) -> list[tuple[BaseGeometry, np.ndarray]]:
+    """Each set once (the first of those equal vertex for vertex, ``equals_exact`` with
+    no tolerance), with its vertices. Two sets are compared only when their vertex
+    counts and bounds agree, which every pair of equal sets does."""
+    out: list[tuple[BaseGeometry, np.ndarray]] = []
+    seen: dict[tuple, list[BaseGeometry]] = {}
+    for g in sets:
+        p = shapely.get_coordinates(g)
+        like = seen.setdefault((len(p), g.bounds), [])
+        if not any(g is h or shapely.equals_exact(g, h, tolerance=0.0) for h in like):
+            like.append(g)
+            out.append((g, p))
+    return out
 
 
 def intersect_all(a: BaseGeometry, others: list[BaseGeometry]) -> BaseGeometry:
@@ -258,26 +287,23 @@ def intersect_all(a: BaseGeometry, others: list[BaseGeometry]) -> BaseGeometry:
     W_b covers all of s minus b (see :func:`_window`), the result is the intersection
     itself. A b whose window would be large is intersected in full.
     """
-    sets: list[BaseGeometry] = []
-    for g in (a, *others):
-        if g.is_empty:
-            return EMPTY
-        if not any(g is h or shapely.equals_exact(g, h, tolerance=0.0) for h in sets):
-            sets.append(g)
+    if any(g.is_empty for g in others) or a.is_empty:
+        return EMPTY
+    sets = _distinct((a, *others))
     if len(sets) == 1:
         return a
-    sets.sort(key=_order_key)
-    base, rest = sets[0], sets[1:]
+    sets.sort(key=lambda s: _order_key(s[1]))
+    (base, pa), rest_p = sets[0], sets[1:]
+    rest = [b for b, _ in rest_p]
     if any(_apart(base, b) for b in rest):
         return EMPTY
-    pa = shapely.get_coordinates(base)
-    ka = _vertex_keys(pa)
+    ab = _Base(base, pa)
     x0, y0, x1, y1 = base.bounds
     small = WINDOW_MAX_AREA * (x1 - x0) * (y1 - y0)
     full: list[BaseGeometry] = []
     cuts: list[BaseGeometry] = []
-    for b in rest:
-        w = _window(pa, ka, base, b)
+    for b, pb in rest_p:
+        w = _window(ab, b, pb)
         if w is None or (w and (w[2] - w[0]) * (w[3] - w[1]) > small):
             full.append(b)
         elif w:
