@@ -174,6 +174,7 @@ WINDOW_MIN_VERTICES = 64
 WINDOW_MAX_CHANGED = 0.5  # at most this share of the vertices differ
 WINDOW_MARGIN_M = 1.0
 WINDOW_MAX_AREA = 0.25  # of the first set's bounding box: a larger window is no short cut
+WINDOW_ROUNDING_M = 1e-9  # a vertex this close to a set is on its boundary (see _window)
 
 
 def _vertex_keys(p: np.ndarray) -> np.ndarray:
@@ -188,11 +189,12 @@ class _Base:
     vertices, their keys, and the keys sorted once (``uniq``, with ``inv`` mapping each
     vertex to its key there)."""
 
-    __slots__ = ("g", "p", "uniq", "inv")
+    __slots__ = ("g", "p", "uniq", "inv", "rings")
 
     def __init__(self, g: BaseGeometry, p: np.ndarray):
         self.g, self.p = g, p
         self.uniq, self.inv = np.unique(_vertex_keys(p), return_inverse=True)
+        self.rings = None  # its ring sizes, when a window first needs them
 
     def changed(self, kb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(base's vertices whose key b lacks, b's vertices whose key the base lacks), as
@@ -205,12 +207,48 @@ class _Base:
         return ~present[self.inv], ~hit
 
 
+def _ring_sizes(g: BaseGeometry) -> np.ndarray:
+    """The vertex count of each ring of g, in the order of ``shapely.get_coordinates``
+    (each part's shell, then its holes)."""
+    return shapely.get_num_coordinates(shapely.get_rings(shapely.get_parts(g)))
+
+
+def _ring_neighbours(sizes: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """idx (indices into a set's vertices) with the vertices before and after each along
+    its own ring. A ring's last vertex repeats its first, so the ring has m - 1 distinct
+    places and the neighbours wrap within them, never into the next ring."""
+    ends = np.cumsum(sizes)
+    r = np.searchsorted(ends, idx, side="right")
+    start, m = ends[r] - sizes[r], np.maximum(sizes[r] - 1, 1)
+    pos = idx - start
+    return np.concatenate([start + (pos - 1) % m, idx, start + (pos + 1) % m])
+
+
+def _around(b: BaseGeometry, q: np.ndarray) -> BaseGeometry:
+    """b within the bounding box of the points q grown by the window margin: for each
+    point of q, the same answer as b to "inside, or within WINDOW_ROUNDING_M", read off
+    fewer vertices (b as it is if GEOS fails)."""
+    lo, hi = q.min(axis=0) - WINDOW_MARGIN_M, q.max(axis=0) + WINDOW_MARGIN_M
+    try:
+        return shapely.clip_by_rect(b, lo[0], lo[1], hi[0], hi[1])
+    except shapely.errors.GEOSException:
+        return b
+
+
 def _window(a: _Base, b: BaseGeometry, pb: np.ndarray) -> tuple[float, float, float, float] | None:
     """A box around where a (the base, see :class:`_Base`) has points that b (vertices
     pb) lacks, judged by the vertices the two do not share: a's outside b, b's inside a,
-    with their neighbours along the ring (an edge between two shared vertices may cut
+    with their neighbours along their ring (an edge between two shared vertices may cut
     across). A's own cuts (its vertices inside b, b's outside a) take nothing from b and
-    are left out. None when too much differs for a box to help; () when nothing does."""
+    are left out. None when too much differs for a box to help; () when nothing does.
+
+    A vertex of a outside b by at most WINDOW_ROUNDING_M is the overlay's rounding of a
+    point on b's boundary (a camera's edge meeting a shared edge: 1e-13 m measured,
+    against 1e-6 m and more for any vertex a real cut leaves), and marks nothing that b
+    lacks; counted, it stretched a window from one camera's cut to another's, and sent
+    most of a fleet's sets to the full overlay. Whatever the window, the result stays
+    outer (see :func:`intersect_all`): a window too small can only leave a set larger.
+    """
     pa = a.p
     n = len(pa) + len(pb)
     if n < WINDOW_MIN_VERTICES:
@@ -222,15 +260,18 @@ def _window(a: _Base, b: BaseGeometry, pb: np.ndarray) -> tuple[float, float, fl
     if changed == 0:
         return ()
     ia, ib = np.flatnonzero(ma), np.flatnonzero(mb)
-    ia = ia[~shapely.intersects_xy(b, pa[ia, 0], pa[ia, 1])]
+    if len(ia):
+        ia = ia[~shapely.dwithin(_around(b, pa[ia]), shapely.points(pa[ia]), WINDOW_ROUNDING_M)]
     ib = ib[shapely.intersects_xy(a.g, pb[ib, 0], pb[ib, 1])]
     if not len(ia) and not len(ib):
         return ()
     pts = []
-    for p, idx in ((pa, ia), (pb, ib)):
-        if len(idx):
-            near_idx = np.concatenate([idx - 1, idx, idx + 1]) % len(p)
-            pts.append(p[near_idx])
+    if len(ia):
+        if a.rings is None:
+            a.rings = _ring_sizes(a.g)
+        pts.append(pa[_ring_neighbours(a.rings, ia)])
+    if len(ib):
+        pts.append(pb[_ring_neighbours(_ring_sizes(b), ib)])
     pts = np.concatenate(pts)
     lo, hi = pts.min(axis=0) - WINDOW_MARGIN_M, pts.max(axis=0) + WINDOW_MARGIN_M
     return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
@@ -281,11 +322,14 @@ def intersect_all(a: BaseGeometry, others: list[BaseGeometry]) -> BaseGeometry:
     fusion finds them equal: no overlay). The sets of a fleet are mostly one set cut in
     a few places (each UAV subtracts what its camera saw), and an overlay of two nearly
     equal sets spends its time on their shared edges. So the first set, s, is cut only
-    near where each b lacks part of it: c_b = (s within box W_b) minus b, the result is
-    s minus the union of the c_b. Each c_b lies outside b, so no point of the true
-    intersection is removed, whatever the windows: the result holds it (outer). Where
-    W_b covers all of s minus b (see :func:`_window`), the result is the intersection
-    itself. A b whose window would be large is intersected in full.
+    near where each b lacks part of it: c_b = W_b minus b, the box W_b with b taken out,
+    and the result is s minus the union of the c_b. Each c_b lies outside b, so no point
+    of the true intersection is removed, whatever the windows: the result holds it
+    (outer). Where W_b covers all of s minus b (see :func:`_window`), the result is the
+    intersection itself: s minus (W_b minus b) is s within b, or outside W_b where s
+    and b agree. A b whose window would be large is intersected in full. (The cut is the
+    box minus b rather than s within the box minus b: the same points taken from s, for
+    one overlay of b with four edges instead of two with s, whose edges b mostly shares.)
     """
     if any(g.is_empty for g in others) or a.is_empty:
         return EMPTY
@@ -307,8 +351,8 @@ def intersect_all(a: BaseGeometry, others: list[BaseGeometry]) -> BaseGeometry:
         if w is None or (w and (w[2] - w[0]) * (w[3] - w[1]) > small):
             full.append(b)
         elif w:
-            piece = intersect(near(base, shapely.box(*w)), shapely.box(*w))
-            c = subtract(piece, near(b, piece))
+            bx = shapely.box(*w)
+            c = subtract(bx, near(b, bx))
             if not c.is_empty:
                 cuts.append(c)
     out = base
