@@ -13,11 +13,14 @@ so the in-process executor writes byte-identical logs for the same scenario and 
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Iterator
 
 from mcap.reader import make_reader
+from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from setfleet.protocol import keys, wire
@@ -26,6 +29,42 @@ from setfleet.protocol.messages import BY_KIND, TYPES, decode_for_key, schema_of
 SCENARIO_METADATA = "scenario"
 RUN_METADATA = "run"
 REJECTIONS_METADATA = "rejections"
+
+
+# While a run goes, the recorder ends a chunk at every step, so that a recorder killed
+# mid-run loses at most the step in progress (`setfleet salvage`). Each chunk is then
+# compressed on its own, and successive steps, which repeat most of each other's sets,
+# share nothing: once the run has ended cleanly the log is written again in chunks this
+# large (paper-static with an imperfect detector, 150 steps: 8.5 MB -> 1.7 MB).
+COMPACT_CHUNK_BYTES = 16 * 1024 * 1024
+
+
+def compact(path: str | Path) -> None:
+    """Write a finished log again in chunks of ``COMPACT_CHUNK_BYTES``: the same schemas,
+    channels, messages (in the same order, with the same times and sequence numbers),
+    metadata and attachments, so every reader reads the same log. The new file replaces
+    the old one only once complete (a crash meanwhile leaves the old one)."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".compacting")
+    with open(path, "rb") as src, open(tmp, "wb") as dst:
+        w = Writer(dst, compression=CompressionType.ZSTD, chunk_size=COMPACT_CHUNK_BYTES)
+        sid: dict[int, int] = {}
+        cid: dict[int, int] = {}
+        for rec in StreamReader(src, skip_magic=False).records:
+            if isinstance(rec, Header):
+                w.start(profile=rec.profile, library=rec.library)
+            elif isinstance(rec, Schema) and rec.id not in sid:
+                sid[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
+            elif isinstance(rec, Channel) and rec.id not in cid:
+                cid[rec.id] = w.register_channel(rec.topic, rec.message_encoding, sid.get(rec.schema_id, 0), dict(rec.metadata))
+            elif isinstance(rec, Message):
+                w.add_message(cid[rec.channel_id], rec.log_time, rec.data, rec.publish_time, rec.sequence)
+            elif isinstance(rec, Metadata):
+                w.add_metadata(rec.name, dict(rec.metadata))
+            elif isinstance(rec, Attachment):
+                w.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
+        w.finish()
+    os.replace(tmp, path)
 
 
 class LogWriter:

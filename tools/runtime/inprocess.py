@@ -20,6 +20,7 @@ from setfleet.agents import geometry as G
 from setfleet.agents.node import UavActor
 from setfleet.protocol import keys
 from setfleet.protocol.bus import InMemoryBus
+from setfleet.tools.runlog.mcaplog import compact
 from setfleet.tools.runtime.recorder import RecorderActor
 from setfleet.world.node import WorldActor
 from setfleet.protocol.scenario import Scenario
@@ -77,6 +78,7 @@ def run_inprocess(
         bus.run(after_delivery)
         wall = time.perf_counter() - t0
         recorder.close()
+    compact(log_path)
     rejected: Counter[str] = Counter()
     for a in [world, *uavs, recorder]:
         rejected.update(a.rejected)

@@ -13,7 +13,7 @@ from typing import IO, Callable
 from setfleet.protocol import keys
 from setfleet.protocol.bus import Actor, Outbox
 from setfleet.protocol.messages import Message
-from setfleet.tools.runlog.mcaplog import LogWriter
+from setfleet.tools.runlog.mcaplog import LogWriter, compact
 from setfleet.protocol.scenario import Scenario
 
 
@@ -144,6 +144,8 @@ def _make(scenario: Scenario, args) -> RecorderActor:
 
 def _finish(actor: RecorderActor) -> None:
     actor.close()
+    actor.out.close()
+    compact(actor.out.name)
     if actor.mapper is not None:
         actor.mapper.close()
 
