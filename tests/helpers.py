@@ -10,12 +10,13 @@ import subprocess
 import sys
 import threading
 import time
+import tomllib
 from pathlib import Path
 
 import zenoh
 
 from setfleet.protocol.net import free_port  # noqa: F401 - the tests import it from here
-from setfleet.tools.runlog.mcaplog import iter_messages
+from setfleet.tools.runlog.mcaplog import LogWriter, iter_messages, read_metadata
 from setfleet.protocol.scenario import load_scenario, with_overrides
 
 SETFLEET = [sys.executable, "-m", "setfleet.tools.cli"]
@@ -121,3 +122,23 @@ def socket_inodes(pid: int) -> set[str]:
         if link.startswith("socket:["):
             inodes.add(link[8:-1])
     return inodes
+
+
+def per_step_chunks(src: Path, dst: Path) -> Path:
+    """The log ``src`` as the recorder writes it while a run goes (one chunk a step), the
+    way a crashed recorder leaves it: the finished log is compacted into a few chunks."""
+    meta = read_metadata(src)
+    period_s = tomllib.loads(meta["scenario"]["toml"]).get("period_s", 1.0)
+    period_ns = int(round(period_s * 1e9))
+    with open(dst, "wb") as f:
+        w = LogWriter(f, meta["run"]["run_id"], meta["scenario"]["toml"])
+        w.set_period(period_s)
+        step = None
+        for m in iter_messages(src):
+            k = m.log_time // period_ns
+            if step is not None and k != step:
+                w.flush()
+            step = k
+            w.write(m.rest, k, m.data)
+        w.finish({k: int(v) for k, v in meta.get("rejections", {}).items()})
+    return dst

@@ -8,8 +8,10 @@ from mcap.reader import make_reader
 
 from setfleet.protocol.scenario import load_scenario, with_overrides
 from setfleet.tools.runlog.audit import audit
-from setfleet.tools.runlog.mcaplog import LogWriter, compact, iter_messages, read_metadata
+from setfleet.tools.runlog.mcaplog import compact, iter_messages, read_metadata
 from setfleet.tools.runtime.inprocess import run_inprocess
+
+from helpers import per_step_chunks
 
 
 def chunks(path) -> int:
@@ -22,18 +24,7 @@ def test_compaction_keeps_every_record_and_shrinks_the_log(tmp_path):
     res = run_inprocess(sc, tmp_path / "run")
     assert chunks(res.log_path) == 1  # the executor's log is compacted once the run is over
     # The log as the recorder writes it while the run goes: one chunk a step.
-    per_step = tmp_path / "per-step.mcap"
-    with open(per_step, "wb") as f:
-        w = LogWriter(f, "inprocess", sc.to_toml())
-        w.set_period(sc.period_s)
-        step = None
-        for m in iter_messages(res.log_path):
-            k = m.log_time // 1_000_000_000
-            if step is not None and k != step:
-                w.flush()
-            step = k
-            w.write(m.rest, k, m.data)
-        w.finish({"estimate": 2})
+    per_step = per_step_chunks(res.log_path, tmp_path / "per-step.mcap")
     assert chunks(per_step) == sc.steps
     compacted = tmp_path / "compacted.mcap"
     shutil.copy(per_step, compacted)
@@ -41,7 +32,6 @@ def test_compaction_keeps_every_record_and_shrinks_the_log(tmp_path):
     assert chunks(compacted) == 1
     assert list(iter_messages(compacted)) == list(iter_messages(per_step))
     assert read_metadata(compacted) == read_metadata(per_step)
-    assert read_metadata(compacted)["rejections"] == {"estimate": "2"}
     assert compacted.stat().st_size < 0.5 * per_step.stat().st_size
     a, b = audit(per_step), audit(compacted)
     assert a.ok and b.ok and (a.checks, a.messages) == (b.checks, b.messages)

@@ -27,7 +27,7 @@ from setfleet.tools.runtime.inprocess import run_inprocess
 from setfleet.tools.runlog.reader import ReplayError, read_log
 from setfleet.tools.viewer.screenshot import colour_fraction, decode_png, find_chromium, is_blank, serve_rrd
 from setfleet.protocol.scenario import load_scenario, with_overrides
-from helpers import socket_inodes
+from helpers import per_step_chunks, socket_inodes
 
 STEPS = 15
 
@@ -37,7 +37,9 @@ def log(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("replay")
     sc = with_overrides(load_scenario("paper-static"), **{"planner.kind": "lawnmower", "steps": STEPS})
     run_inprocess(sc, out, "replay-test")
-    return out / "log.mcap"
+    # Damage comes to a log a recorder was writing, one chunk a step; a finished log is
+    # compacted into one chunk.
+    return per_step_chunks(out / "log.mcap", out / "per-step.mcap")
 
 
 def all_messages(path: Path) -> list[tuple[str, int]]:
