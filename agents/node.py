@@ -47,6 +47,7 @@ WORLD_GONE_S = 3.0  # realtime: the world's token gone this long, the run is ove
 # recovered by the bus: lockstep loses nothing. It is the world's AWAY_S, plus time for
 # the world's own verdict to arrive first.
 AWAY_S = 20.0
+CATCH_UP_S = 0.05  # left behind: the UAV rejoins from the newest step heard this long after the first
 
 
 class UavActor(Actor):
@@ -87,6 +88,8 @@ class UavActor(Actor):
         self.resync_lead = 2  # steps ahead of the fleet to rejoin at; doubles on a miss
         self.world_gone_since: float | None = None
         self.away: dict[int, float] = {}  # lockstep: neighbour -> when its token went, still waited for
+        self.ahead: int | None = None  # the newest step heard from a fleet this UAV fell behind
+        self.ahead_at = 0.0  # when the first of those came
         self.skipped = 0  # realtime: steps the world did not serve in time
         # Faults of [faults] that concern this UAV. At a kill it halts after its fused
         # sets of the step before; at a freeze it pauses once its state is out. Either
@@ -156,6 +159,9 @@ class UavActor(Actor):
             log.warning("%s: the world is gone at step %d; stopping", self.name, self.k)
             self.phase = "done"
             return
+        if self.ahead is not None and now_s - self.ahead_at >= CATCH_UP_S and not self.paused:
+            step, self.ahead = self.ahead, None
+            self._catch_up(step, out)
         for j in [j for j, t in self.away.items() if now_s - t > AWAY_S]:
             log.warning("%s: uav/%d unreachable for %.0f s; fusing without it", self.name, j, AWAY_S)
             del self.away[j]
@@ -231,8 +237,14 @@ class UavActor(Actor):
             elif msg.step > self.k + 1:
                 # A served neighbour is never more than one step ahead: this UAV was left
                 # behind (frozen, or its state came too late). Catch up instead of waiting.
-                self._resync(msg.step + self.resync_lead, out)
-                self.resync_lead = min(2 * self.resync_lead, 32)  # the world runs on meanwhile
+                if self.clock is None:
+                    self._catch_up(msg.step, out)
+                else:
+                    # Over Zenoh what was missed comes first, in a burst (the bus recovers it
+                    # in order): rejoin from the newest step heard CATCH_UP_S after the first.
+                    if self.ahead is None:
+                        self.ahead_at = self.clock()
+                    self.ahead = max(self.ahead or 0, msg.step)
                 if msg.step >= self.k - self.scenario.faults.delay_steps:
                     self.inbox[msg.step][msg.uav] = (msg, at)
             elif msg.step in self.inbox and msg.uav in self.inbox[msg.step]:
@@ -363,6 +375,10 @@ class UavActor(Actor):
         self.k += 1
         self.phase = "detections"
         self._publish_state(out)
+
+    def _catch_up(self, step: int, out: Outbox) -> None:
+        self._resync(step + self.resync_lead, out)
+        self.resync_lead = min(2 * self.resync_lead, 32)  # the world runs on meanwhile
 
     def _resync(self, target: int, out: Outbox) -> None:
         """Jump to step ``target``: the sets predicted forward, the pose held, step abandoned."""

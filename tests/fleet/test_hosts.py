@@ -41,6 +41,9 @@ def _client(port: int) -> zenoh.Config:
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("connect/endpoints", json.dumps([f"tcp/{LOOPBACK}:{port}"]))
     conf.insert_json5("connect/timeout_ms", "-1")
+    # The ground router comes up with the run, which may take only a few seconds: retry
+    # often, or the run can be over before this observer is connected.
+    conf.insert_json5("connect/retry", '{"period_init_ms": 50, "period_max_ms": 200, "period_increase_factor": 2}')
     return conf
 
 
