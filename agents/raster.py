@@ -103,6 +103,12 @@ class Grid:
         c0, c1 = self.col_range(bounds[0], bounds[2])
         return r0, max(r0, r1), c0, max(c0, c1)
 
+    def cell_of(self, x: float, y: float) -> tuple[int, int]:
+        """(row, column) of the cell that holds (x, y), clipped to the grid."""
+        r = min(self.rows - 1, max(0, math.floor((y - self.y0) / self.cell)))
+        c = min(self.cols - 1, max(0, math.floor((x - self.x0) / self.cell)))
+        return r, c
+
     def centre(self, r: int, c: int) -> tuple[float, float]:
         return float(self.xs[c]), float(self.ys[r])
 

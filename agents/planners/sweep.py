@@ -68,7 +68,13 @@ Imperfect detectors (issue 12)
     is one of Phi's terms until it is confirmed or refuted, and one more view of its
     last sliver refutes a false alarm (paper-static, p = 0.8, q = 3, 0.05 false alarms,
     seeds 1-8: false alarms older than 30 steps left unproven at step 200 went from 6 to
-    0, Zbar at 1 % at the same step 138).
+    0, Zbar at 1 % at the same step 138). What is left last is often a *speck* (under
+    ``SPECK_M2``): a millimetre at a building's corner, the margin by which cleared
+    ground stops short of the edge of the shadow that corner casts, which no view from
+    that side ever clears. A speck is valued exactly, not on the raster: at each view,
+    by the share of it cleared from the view and from the circle the UAV flies round its
+    goal (``_share``), keeping only the views within ``SPECK_SHARE`` of the best (seeds
+    1-16: the last false alarm left unproven, a speck, went; 0 of 16 seeds left one).
 
 Decentralised and deterministic: a UAV decides from its own fused sets and from the
 poses its neighbours published, never from the truth, with no random draw.
@@ -81,10 +87,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import shapely
+from shapely.geometry.base import BaseGeometry
 
 from setfleet.agents.dynamics import Pose, turn_towards
 from setfleet.agents.planners.base import Plan, PlanContext, Planner, rollout
 from setfleet.agents.raster import Grid, FovRaster
+from setfleet.world.sensor import cleared
 
 CELL_M = 4.0
 GAP = 0.02  # passes may leave this fraction of a swath unseen between them
@@ -104,6 +113,8 @@ HEADING_TOL = 0.3  # a U-turn starts once the heading is this close to the strai
 TENTATIVE_AFTER = 0.01  # tentative targets come first once Zbar is this fraction of the free space
 TENTATIVE_WEIGHT = 20.0  # ... each cell of one worth this many of Zbar's
 TENTATIVE_GROW_M = 3.0  # ... rasterised grown by this (a cell's half-diagonal): every cell it touches
+SPECK_M2 = 0.1  # a tentative set smaller than this is valued only at the views that exactly clear it ...
+SPECK_SHARE = 0.75  # ... and only those that clear nearly as much of it, around them, as the best
 
 
 class SweepPlanner(Planner):
@@ -134,6 +145,7 @@ class SweepPlanner(Planner):
         self.unseen_later: tuple[int, np.ndarray] | None = None  # (pass, lane cells no later pass sees)
         self.goal: tuple | None = None  # the view last pursued (diagnostics)
         self.views: dict[tuple[int, int], np.ndarray] = {}  # flat cell indices a view sees
+        self.speck_views: dict[tuple, float] = {}  # (speck's WKB, view x, view y) -> the share of it the view clears
         self.reach_view = min(self.half_across, self.half_along)
         span = math.ceil(self.reach_view / VIEW_SPACING_M) + 1
         # A view sees a block of the mask when they are within a footprint's reach (and
@@ -403,9 +415,13 @@ class SweepPlanner(Planner):
         # ids seen once, maybe false alarms) come first: see the module.
         tentative = ctx.sets.tentative or {}
         refute = bool(tentative) and zbar.sum() * self.grid.cell_area <= TENTATIVE_AFTER * self.free_area
+        specks: list[BaseGeometry] = []
         for j in sorted(ctx.sets.targets):
             z = ctx.sets.targets[j]
             if z.is_empty:
+                continue
+            if refute and j in tentative and z.area < SPECK_M2:
+                specks.append(z)
                 continue
             if refute and j in tentative:
                 w = self.grid.window(z.buffer(TENTATIVE_GROW_M))
@@ -418,9 +434,13 @@ class SweepPlanner(Planner):
             if not w.empty:
                 weight[w.r0 : w.r1, w.c0 : w.c1] += w.mask / n
         flat = weight.ravel()
-        if not flat.any():
+        want = weight > 0
+        for z in specks:
+            r, c = self.grid.cell_of(*z.representative_point().coords[0])
+            want[r, c] = True
+        if not want.any():
             return None
-        cands = self._candidates(weight > 0)
+        cands = self._candidates(want)
         if len(cands) > MAX_VIEWS:
             # Large sets: views on a coarser lattice (a footprint is ten spacings wide).
             stride = math.ceil(math.sqrt(len(cands) / MAX_VIEWS))
@@ -433,14 +453,19 @@ class SweepPlanner(Planner):
         sizes = np.array([len(idx) for _, idx in views])
         starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
         cells = np.concatenate([idx for _, idx in views])
+        # Each speck, worth TENTATIVE_WEIGHT cells times the share of it a view exactly clears.
+        clears = [self._clearing(z, keys) for z in specks]
         mine = None
         for uav, pose in team:
             value = self.grid.cell_area * np.add.reduceat(flat[cells], starts)
+            for c in clears:
+                value += c * (TENTATIVE_WEIGHT * self.grid.cell_area)
             score = np.where(value > 0, value / (self._travel(pose, keys[:, 0], keys[:, 1]) + T0_S), -1.0)
             i = int(np.argmax(score))  # ties: the first, in the sorted order of the views
             if score[i] <= 0:
                 continue
             flat[views[i][1]] = 0.0  # what this member's view takes is not worth the next one's trip
+            clears = [c * (1.0 - c[i]) for c in clears if c[i] < 1.0]
             if uav == self.uav:
                 mine = (score[i], views[i][0], float(keys[i, 0]), float(keys[i, 1]))
                 break
@@ -448,6 +473,47 @@ class SweepPlanner(Planner):
             return None
         self.goal = mine[1]
         return mine[2], mine[3]
+
+    def _clearing(self, z: BaseGeometry, keys: np.ndarray) -> np.ndarray:
+        """The share of the small set z that each view (positions ``keys``) proves empty,
+        exactly: the disk inscribed in the footprint (for any heading), within the area,
+        minus the shadows, cleared the way the estimator clears a view
+        (:func:`setfleet.world.sensor.cleared`). A raster cell is too coarse for what is
+        left of a tentative target at a building's corner: a millimetre that the views
+        from one side leave (the margin by which cleared ground stops short of a
+        shadow's edge), and only a view from the other side clears."""
+        zx, zy = z.representative_point().coords[0]
+        near = np.hypot(keys[:, 0] - zx, keys[:, 1] - zy) <= self.reach_view
+        out = np.zeros(len(keys))
+        digest = shapely.to_wkb(z)
+        for i in np.flatnonzero(near):
+            k = (digest, float(keys[i, 0]), float(keys[i, 1]))
+            hit = self.speck_views.get(k)
+            if hit is None:
+                hit = self.speck_views[k] = self._share(float(keys[i, 0]), float(keys[i, 1]), z)
+            out[i] = hit
+        out[out < SPECK_SHARE * out.max(initial=0.0)] = 0.0  # only the views nearly as good as the best
+        return out
+
+    def _share(self, x: float, y: float, z: BaseGeometry) -> float:
+        """The mean share of z cleared from (x, y) and from eight points around it at the
+        turning radius: a UAV that goes for a goal circles it at that radius, and a place
+        leaves a set only once q + 1 views have cleared it."""
+        r = self.radius if math.isfinite(self.radius) else 0.5 * self.step_m
+        ring = [(r * math.cos(a), r * math.sin(a)) for a in np.arange(8) * (math.pi / 4)]
+        return float(np.mean([self._share_from(x + dx, y + dy, z) for dx, dy in [(0.0, 0.0), *ring]]))
+
+    def _share_from(self, x: float, y: float, z: BaseGeometry) -> float:
+        sensor, alt = self.model.sensor, self.scenario.uavs.altitude_m
+        disk = shapely.Point(x, y).buffer(self.reach_view, quad_segs=8)  # inscribed: inside the disk
+        fov = disk.intersection(sensor.area)
+        shadows = sensor.shadows(x, y, alt, 0.0)  # those on the heading-0 footprint, which holds the disk
+        if shadows:
+            fov = fov.difference(shapely.union_all(shadows))
+        seen = cleared(fov, self.scenario.free_space)
+        if seen.covers(z):
+            return 1.0
+        return float(z.intersection(seen).area / z.area) if z.area > 0 else 0.0
 
     # --- the plan -----------------------------------------------------------------------------
     def _team(self, ctx: PlanContext) -> list[tuple[int, Pose]]:

@@ -11,7 +11,8 @@ import math
 
 import numpy as np
 import pytest
-from shapely.geometry import MultiPolygon, box
+from shapely.geometry import MultiPolygon, Point, box
+from shapely.ops import unary_union
 
 from setfleet.agents.dynamics import Pose
 from setfleet.agents.estimator import SetEstimate
@@ -21,7 +22,7 @@ from setfleet.agents.planners.sweep import SweepPlanner
 from setfleet.tools.runlog.audit import audit
 from setfleet.tools.runtime.inprocess import run_inprocess
 from setfleet.protocol.scenario import from_dict, load_scenario
-from setfleet.world.sensor import SensorModel
+from setfleet.world.sensor import SensorModel, cleared
 
 
 def field(n: int, width: float = 500.0, height: float = 500.0, speed: float = 0.0, steps: int = 10, start_y: float = 20.0,
@@ -136,6 +137,42 @@ def test_a_tentative_target_left_as_a_sliver_comes_first_once_zbar_is_small():
     pocket = box(0.0, 430.0, 70.0, 500.0)  # 4,900 m2 of Zbar, 2 % of the town, to the north-west
     mode, turn = plan(pocket, {1: (0, 10)})
     assert turn > 0 and p.goal[1] * 8.0 > 400  # Zbar first
+
+
+def test_a_speck_left_at_a_building_corner_is_sought_from_where_a_view_clears_it():
+    """What is left of a tentative target can be a millimetre at a building's corner: the
+    margin by which cleared ground stops short of a shadow's edge, left by every view from
+    which that corner casts the shadow. A raster cell hides that; the UAV must go where a
+    view, computed exactly, clears it (here south-west of the corner, seeing both walls)
+    and keeps clearing it as the UAV circles there (q + 1 views are needed), not to the
+    nearest view of its cell."""
+    doc = copy.deepcopy(field(2).data)
+    doc["sensor"] = {"detection_probability": 0.8, "max_misses": 2, "false_alarm_rate": 0.05}
+    doc["obstacles"] = [{"footprint": [[200.0, 200.0], [260.0, 200.0], [260.0, 260.0], [200.0, 260.0]], "height": 30.0}]
+    sc = from_dict(doc)
+    sensor = SensorModel.from_scenario(sc)
+    speck = Point(200.0, 200.0).buffer(0.0015).difference(box(200.0, 200.0, 260.0, 260.0))  # 5e-6 m2
+    p = SweepPlanner(sc, 0)
+    p.pass_index = len(p.passes)
+
+    def clears(x, y):  # the disk inscribed in the footprint, from (x, y), as the estimator clears it
+        fov = Point(x, y).buffer(p.reach_view - 1.0).intersection(sensor.area)
+        fov = fov.difference(unary_union(sensor.shadows(x, y, sc.uavs.altitude_m, 0.0)))
+        return cleared(fov, sc.free_space).covers(speck)
+
+    def around(x, y):  # of 8 points at the turning radius round (x, y), those that clear it
+        return sum(clears(x + p.radius * math.cos(a), y + p.radius * math.sin(a)) for a in np.arange(8) * math.pi / 4)
+
+    assert clears(180.0, 180.0) and not clears(230.0, 170.0)  # the corner casts a shadow seen from the east
+    est = SetEstimate({1: speck}, MultiPolygon(), None, {1: (0, 10)}, frozenset())
+    for pose in (Pose(300.0, 150.0, math.pi), Pose(230.0, 150.0, math.pi)):  # east of the corner
+        p.goal = None
+        p.plan(PlanContext(0, 50, pose, est, (), sc, sensor))
+        assert p.mode == "pursue" and p.goal is not None
+        gx, gy = p.goal[0] * 8.0, p.goal[1] * 8.0
+        assert gx <= 200.0 and gy < 200.0 and clears(gx, gy)
+        assert around(gx, gy) >= 4  # the circle the UAV flies round its goal: mostly where it clears
+    assert around(216.0, 168.0) <= 1  # the nearest view east of the corner, which the raster would take
 
 
 def audited(sc, tmp_path):
