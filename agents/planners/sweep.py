@@ -44,6 +44,22 @@ Moving targets: a front
     wider than two footprints cannot be held this way (3 UAVs on 500 m), nor ground no
     straight sees; the front then holds where it can.
 
+Moving targets, lanes too wide to hold: trackers
+    Where the racetracks cannot span their lanes (``holds`` false: 3 UAVs on the paper's
+    500 m), a strip between two lanes is never seen, its Zbar grows sideways at the
+    targets' speed, and the front stays pinned near the start edge whatever the fleet
+    does. Phi is then mostly Zbar, which the fleet cannot shrink, plus the mean set of
+    the detected targets, which it can: a target left alone has a set that grows to
+    the size of Zbar (paper-moving, seed 1: 196,519 m2 at step 120), a target seen every
+    few steps keeps a set about its measurement box. So there the confirmed target of
+    largest set takes the nearest UAV, which flies to its set's centroid, finds it and
+    goes on to the next largest; the others ride the front (:meth:`_track`). Tentative
+    targets are left to the views. On paper-moving (seeds 1-3) the time-mean Phi over
+    steps 100-300 went from 235,593 / 223,417 / 303,414 m2 to 200,344 / 202,752 /
+    201,460, with Zbar as before; on the generated towns whose lanes cannot be held
+    it fell or stayed (docs/quality/README.md). Lanes that hold keep their UAVs on the
+    front: there the front is what clears, and a tracker would let it go.
+
 Pursuit (both)
     Once Zbar is empty on this UAV it has proved that no target is left undetected
     (the prediction of an empty set is empty); the job is then to see the detected
@@ -113,6 +129,7 @@ HEADING_TOL = 0.3  # a U-turn starts once the heading is this close to the strai
 TENTATIVE_AFTER = 0.01  # tentative targets come first once Zbar is this fraction of the free space
 TENTATIVE_WEIGHT = 20.0  # ... each cell of one worth this many of Zbar's
 TENTATIVE_GROW_M = 3.0  # ... rasterised grown by this (a cell's half-diagonal): every cell it touches
+TRACKERS = 2  # lanes too wide to hold: at most this many UAVs track (1 measured slightly worse)
 SPECK_M2 = 0.1  # a tentative set smaller than this is valued only at the views that exactly clear it ...
 SPECK_SHARE = 0.75  # ... and only those that clear nearly as much of it, around them, as the best
 
@@ -140,6 +157,10 @@ class SweepPlanner(Planner):
         self._lanes(scenario)
         self.passes = self._passes()
         self._racetrack()
+        # The racetrack spans its lane (a lane at most about two footprints wide): else the
+        # front cannot hold, and the detected targets come first (see Trackers).
+        self.holds = self.lat + self.swath + 1e-6 >= (self.lane[1] - self.lane[0]) + 2 * LANE_OVERLAP_M
+        self.tracking: int | None = None  # the target this UAV tracks (diagnostics)
         self.pass_index = 0
         self.pass_sight: list[np.ndarray] | None = None  # what each pass will see, made when first needed
         self.unseen_later: tuple[int, np.ndarray] | None = None  # (pass, lane cells no later pass sees)
@@ -515,6 +536,31 @@ class SweepPlanner(Planner):
             return 1.0
         return float(z.intersection(seen).area / z.area) if z.area > 0 else 0.0
 
+    # --- trackers: lanes too wide to hold ------------------------------------------------------
+    def _track(self, ctx: PlanContext) -> tuple[float, float] | None:
+        """Where this UAV goes as a tracker, or None if it is not one (see the module).
+
+        The ``TRACKERS`` confirmed targets of largest set (the sets that grow fastest)
+        each take the nearest member of the team still free (travel time to the set's
+        centroid; ties by UAV id), leaving at least one member to ride the front. One
+        tracker goes from target to target: once it finds one, that set is a box again
+        and another set is the largest."""
+        tentative = ctx.sets.tentative or {}
+        sets = sorted(((z.area, j, z) for j, z in ctx.sets.targets.items() if j not in tentative and not z.is_empty),
+                      key=lambda t: (-t[0], t[1]))
+        team = self._team(ctx)
+        free = dict(team)
+        for _, j, z in sets[:TRACKERS]:
+            if len(free) <= 1:
+                break
+            c = z.centroid
+            who = min(free, key=lambda u: (float(self._travel(free[u], c.x, c.y)), u))
+            del free[who]
+            if who == self.uav:
+                self.tracking = j
+                return c.x, c.y
+        return None
+
     # --- the plan -----------------------------------------------------------------------------
     def _team(self, ctx: PlanContext) -> list[tuple[int, Pose]]:
         team = [(self.uav, ctx.pose)]
@@ -526,8 +572,14 @@ class SweepPlanner(Planner):
     def plan(self, ctx: PlanContext) -> Plan:
         zbar = self.grid.rasterise(ctx.sets.undetected) if not ctx.sets.undetected.is_empty else np.zeros((self.grid.rows, self.grid.cols), dtype=bool)
         turn = None
+        self.tracking = None
+        if self.moving and not self.holds:
+            goal = self._track(ctx)
+            if goal is not None:
+                self.mode = "track"
+                turn = turn_towards(ctx.pose, *goal)
         if self.moving:
-            front = self._front(zbar)
+            front = self._front(zbar) if turn is None else None
             if front is not None:
                 self.mode = "front"
                 turn = self._ride(ctx.pose, front)
@@ -542,5 +594,5 @@ class SweepPlanner(Planner):
                 turn = self._ride(ctx.pose, self.v_lo)  # nothing to see: hold the lane
             else:
                 turn = turn_towards(ctx.pose, *goal)
-        self.last = {"mode": self.mode, "pass": self.pass_index, "goal": self.goal}
+        self.last = {"mode": self.mode, "pass": self.pass_index, "goal": self.goal, "tracking": self.tracking}
         return rollout(ctx.pose, (turn,), self.scenario)

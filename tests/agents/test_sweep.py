@@ -17,7 +17,7 @@ from shapely.ops import unary_union
 from setfleet.agents.dynamics import Pose
 from setfleet.agents.estimator import SetEstimate
 from setfleet.agents.planners import make_planner
-from setfleet.agents.planners.base import PlanContext
+from setfleet.agents.planners.base import Neighbour, PlanContext
 from setfleet.agents.planners.sweep import SweepPlanner
 from setfleet.tools.runlog.audit import audit
 from setfleet.tools.runtime.inprocess import run_inprocess
@@ -173,6 +173,37 @@ def test_a_speck_left_at_a_building_corner_is_sought_from_where_a_view_clears_it
         assert gx <= 200.0 and gy < 200.0 and clears(gx, gy)
         assert around(gx, gy) >= 4  # the circle the UAV flies round its goal: mostly where it clears
     assert around(216.0, 168.0) <= 1  # the nearest view east of the corner, which the raster would take
+
+
+def test_where_lanes_cannot_be_held_the_nearest_uav_tracks_the_largest_detected_set():
+    """3 UAVs on 500 m: the racetracks cannot span their lanes, so the confirmed target
+    of largest set takes the nearest UAV; the others, and every UAV where the lanes can
+    be held (4 UAVs), ride the front. Tentative targets do not take a tracker."""
+    sc = field(3, speed=5.0)
+    poses = {0: Pose(80.0, 60.0, math.pi / 2), 1: Pose(250.0, 60.0, math.pi / 2), 2: Pose(420.0, 60.0, math.pi / 2)}
+    near_2 = box(440.0, 300.0, 480.0, 340.0)  # the larger set, nearest UAV 2
+    near_0 = box(60.0, 200.0, 70.0, 210.0)
+    zbar = box(0.0, 100.0, 500.0, 500.0)
+
+    def modes(sc, targets, tentative=None):
+        out = {}
+        for uav, pose in poses.items():
+            p = SweepPlanner(sc, uav)
+            others = tuple(Neighbour(u, q, (), 10) for u, q in poses.items() if u != uav)
+            plan = p.plan(PlanContext(uav, 10, pose, SetEstimate(targets, zbar, None, tentative), others, sc,
+                                      SensorModel.from_scenario(sc)))
+            out[uav] = (p.mode, p.tracking, plan.turns[0])
+        return out
+
+    assert not SweepPlanner(sc, 0).holds
+    m = modes(sc, {0: near_0, 1: near_2})
+    assert m[2][:2] == ("track", 1) and m[2][2] < 0  # to the north-east of a UAV heading north: a right turn
+    assert m[0][0] == m[1][0] == "front"
+    assert modes(sc, {0: near_0, 1: near_2}, {1: (2, 9)})[0][:2] == ("track", 0)  # 1 may be a false alarm
+    held = field(4, speed=4.0)
+    assert SweepPlanner(held, 0).holds
+    poses = {i: Pose(62.5 + 125.0 * i, 60.0, math.pi / 2) for i in range(4)}
+    assert all(mode == "front" for mode, _, _ in modes(held, {0: near_0, 1: near_2}).values())
 
 
 def audited(sc, tmp_path):
