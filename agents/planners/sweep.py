@@ -61,36 +61,10 @@ Moving targets, lanes too wide to hold: trackers
     front: there the front is what clears, and a tracker would let it go.
 
 Pursuit (both)
-    Once Zbar is empty on this UAV it has proved that no target is left undetected
-    (the prediction of an empty set is empty); the job is then to see the detected
-    targets again before their sets grow. Candidate goals are views (a lattice of
-    ``VIEW_SPACING_M``, each seeing the disk inscribed in the footprint minus the
-    shadows), worth alpha x the Zbar they see plus 1 / |D| of every detected set they
-    cover (what Phi would lose if nothing were there); each member of the team (this
-    UAV and the neighbours it has heard from) takes in turn, in the order of UAV ids,
-    the view of best value / (time + ``T0_S``) that the members before it left, its
-    cells then worth nothing to the next. So UAVs with the same information reach the
-    same assignment, no two chase the same pocket, a small set is revisited from one
-    view and the set of a target lost long ago is swept like Zbar.
-
-Imperfect detectors (issue 12)
-    With ``max_misses`` = q > 0 a place leaves Zbar, or a tentative target's set, only
-    once seen q + 1 times, and what is left of a tentative target after q views is
-    often a sliver along a wall, smaller than a raster cell, so the raster does not see
-    it and no view is worth flying to. Once Zbar is down to ``TENTATIVE_AFTER`` of the
-    town (before, Zbar, which may hide real targets, is worth more), the tentative
-    targets come first: their sets rasterised grown by ``TENTATIVE_GROW_M`` (every cell
-    they touch) and each cell worth ``TENTATIVE_WEIGHT`` of Zbar's. A tentative target
-    is one of Phi's terms until it is confirmed or refuted, and one more view of its
-    last sliver refutes a false alarm (paper-static, p = 0.8, q = 3, 0.05 false alarms,
-    seeds 1-8: false alarms older than 30 steps left unproven at step 200 went from 6 to
-    0, Zbar at 1 % at the same step 138). What is left last is often a *speck* (under
-    ``SPECK_M2``): a millimetre at a building's corner, the margin by which cleared
-    ground stops short of the edge of the shadow that corner casts, which no view from
-    that side ever clears. A speck is valued exactly, not on the raster: at each view,
-    by the share of it cleared from the view and from the circle the UAV flies round its
-    goal (``_share``), keeping only the views within ``SPECK_SHARE`` of the best (seeds
-    1-16: the last false alarm left unproven, a speck, went; 0 of 16 seeds left one).
+    Once Zbar is empty on this UAV, and wherever a pass or the front has nothing left,
+    the UAV takes views of what is left: :mod:`setfleet.agents.planners.views` (the
+    team's sequential greedy assignment, and the tentative targets of an imperfect
+    detector).
 
 Decentralised and deterministic: a UAV decides from its own fused sets and from the
 poses its neighbours published, never from the truth, with no random draw.
@@ -103,22 +77,17 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import shapely
-from shapely.geometry.base import BaseGeometry
 
 from setfleet.agents.dynamics import Pose, turn_towards
 from setfleet.agents.planners.base import Plan, PlanContext, Planner, rollout
+from setfleet.agents.planners.views import T0_S, VIEW_SPACING_M, Views
 from setfleet.agents.raster import Grid, FovRaster
-from setfleet.world.sensor import cleared
 
 CELL_M = 4.0
 GAP = 0.02  # passes may leave this fraction of a swath unseen between them
 LOOKAHEAD_M = 30.0  # pure pursuit on a pass
-T0_S = 4.0  # a goal's score is value / (travel time + T0_S)
 DETOUR_MIN_M2 = 150.0  # a pass turns aside for a view of at least this much blind Zbar ...
 DETOUR_REACH_M = 60.0  # ... within this distance
-VIEW_SPACING_M = 8.0  # candidate view positions
-MAX_VIEWS = 900  # candidate views per plan, at most (a coarser lattice past that)
 STALE_STEPS = 10  # neighbours last heard of longer ago are not in the team
 LANE_OVERLAP_M = 1.5  # a racetrack's footprints reach this far into the next lane
 FRONT_BACK_M = 12.0  # a straight's lowest sample sees this far behind the front
@@ -126,12 +95,7 @@ STRAIGHT_M = 30.0  # the racetrack's up straights climb this far past their firs
 TOP_MARGIN_M = 5.0  # at the far edge the racetrack rides this far past the last footprint
 TRACK_LOOKAHEAD_M = 20.0  # pure pursuit on a racetrack's straight
 HEADING_TOL = 0.3  # a U-turn starts once the heading is this close to the straight's
-TENTATIVE_AFTER = 0.01  # tentative targets come first once Zbar is this fraction of the free space
-TENTATIVE_WEIGHT = 20.0  # ... each cell of one worth this many of Zbar's
-TENTATIVE_GROW_M = 3.0  # ... rasterised grown by this (a cell's half-diagonal): every cell it touches
 TRACKERS = 2  # lanes too wide to hold: at most this many UAVs track (1 measured slightly worse)
-SPECK_M2 = 0.1  # a tentative set smaller than this is valued only at the views that exactly clear it ...
-SPECK_SHARE = 0.75  # ... and only those that clear nearly as much of it, around them, as the best
 
 
 class SweepPlanner(Planner):
@@ -147,10 +111,6 @@ class SweepPlanner(Planner):
         # Turning radius of the dynamics: a chord of one step per max turn.
         self.radius = self.step_m / (2 * math.sin(self.max_turn / 2)) if self.max_turn > 0 else math.inf
         self.moving = scenario.targets.max_speed_mps > 0
-        self.alpha = scenario.planner.alpha
-        wx, wy = scenario.sensor.noise_box_m
-        self.box_area = 4.0 * wx * wy
-        self.free_area = scenario.free_space.area
         self.grid = Grid(scenario.bounds, CELL_M)
         self.fovs = FovRaster(scenario, self.grid, self.model.sensor)
         self._frame(scenario)
@@ -165,14 +125,8 @@ class SweepPlanner(Planner):
         self.pass_sight: list[np.ndarray] | None = None  # what each pass will see, made when first needed
         self.unseen_later: tuple[int, np.ndarray] | None = None  # (pass, lane cells no later pass sees)
         self.goal: tuple | None = None  # the view last pursued (diagnostics)
-        self.views: dict[tuple[int, int], np.ndarray] = {}  # flat cell indices a view sees
-        self.speck_views: dict[tuple, float] = {}  # (speck's WKB, view x, view y) -> the share of it the view clears
-        self.reach_view = min(self.half_across, self.half_along)
-        span = math.ceil(self.reach_view / VIEW_SPACING_M) + 1
-        # A view sees a block of the mask when they are within a footprint's reach (and
-        # a block's diagonal) of each other.
-        self.view_offsets = [(dx, dy) for dx in range(-span, span + 1) for dy in range(-span, span + 1)
-                             if math.hypot(dx, dy) * VIEW_SPACING_M <= self.reach_view + 1.5 * VIEW_SPACING_M]
+        self.views = Views(scenario, self.model, self.grid, self.fovs, min(self.half_across, self.half_along), self.radius)
+        self.reach_view = self.views.reach
         self.mode = "sweep"
         self.last: dict = {}
 
@@ -291,15 +245,15 @@ class SweepPlanner(Planner):
             return None
         flat = blind.ravel()
         best = None
-        for k in self._candidates(blind):
+        for k in self.views.candidates(blind):
             x, y = k[0] * VIEW_SPACING_M, k[1] * VIEW_SPACING_M
             if math.hypot(x - pose.x, y - pose.y) > DETOUR_REACH_M:
                 continue
-            idx = self._view(k)
+            idx = self.views.view(k)
             value = self.grid.cell_area * int(np.count_nonzero(flat[idx])) if len(idx) else 0
             if value < DETOUR_MIN_M2:
                 continue
-            score = value / (self._travel(pose, x, y) + T0_S)
+            score = value / (self.views.travel(pose, x, y) + T0_S)
             if best is None or score > best[0]:
                 best = (score, x, y)
         return None if best is None else (best[1], best[2])
@@ -370,172 +324,6 @@ class SweepPlanner(Planner):
         x, y = self.to_world(du, dv)
         return math.atan2(y, x)
 
-    # --- pursuit: views of Zbar and the detected sets ------------------------------------------
-    def _view(self, key: tuple[int, int]) -> np.ndarray:
-        """Flat indices of the cells seen from a view position (heading-free: the disk
-        inscribed in the footprint, minus the shadows)."""
-        hit = self.views.get(key)
-        if hit is not None:
-            return hit
-        x, y = key[0] * VIEW_SPACING_M, key[1] * VIEW_SPACING_M
-        w = self.fovs.visible(x, y, 0.0)
-        g = self.grid
-        if w.empty:
-            out = np.zeros(0, dtype=np.int64)
-        else:
-            rr, cc = np.nonzero(w.mask)
-            rr, cc = rr + w.r0, cc + w.c0
-            keep = np.hypot(g.xs[cc] - x, g.ys[rr] - y) <= min(self.half_across, self.half_along)
-            out = (rr[keep] * g.cols + cc[keep]).astype(np.int64)
-        self.views[key] = out
-        return out
-
-    def _candidates(self, mask: np.ndarray) -> list[tuple[int, int]]:
-        """View positions (lattice keys) within a footprint's reach of a cell of the
-        mask, inside the area, in sorted order."""
-        g = self.grid
-        rr, cc = np.nonzero(mask)
-        if len(rr) == 0:
-            return []
-        xmin, ymin, xmax, ymax = self.scenario.bounds
-        k0x, k0y = math.ceil(xmin / VIEW_SPACING_M), math.ceil(ymin / VIEW_SPACING_M)
-        nx, ny = math.floor(xmax / VIEW_SPACING_M) - k0x + 1, math.floor(ymax / VIEW_SPACING_M) - k0y + 1
-        if nx <= 0 or ny <= 0:
-            return []
-        span = math.ceil(self.reach_view / VIEW_SPACING_M) + 1
-        occ = np.zeros((ny + 2 * span, nx + 2 * span), dtype=bool)
-        bx = np.floor(g.xs[cc] / VIEW_SPACING_M).astype(int) - k0x + span
-        by = np.floor(g.ys[rr] / VIEW_SPACING_M).astype(int) - k0y + span
-        ok = (bx >= 0) & (bx < occ.shape[1]) & (by >= 0) & (by < occ.shape[0])
-        occ[by[ok], bx[ok]] = True
-        near = np.zeros((ny, nx), dtype=bool)
-        for dx, dy in self.view_offsets:
-            near |= occ[span + dy : span + dy + ny, span + dx : span + dx + nx]
-        iy, ix = np.nonzero(near)
-        return sorted(zip((ix + k0x).tolist(), (iy + k0y).tolist()))
-
-    def _travel(self, pose: Pose, x, y):
-        """Time to bring the UAV over (x, y), scalars or arrays: straight flight after
-        turning towards it."""
-        dx, dy = np.subtract(x, pose.x), np.subtract(y, pose.y)
-        d = np.hypot(dx, dy)
-        turn = np.where(d > 1e-6, np.abs((np.arctan2(dy, dx) - pose.heading + math.pi) % (2 * math.pi) - math.pi), 0.0)
-        return (d + turn * self.radius) / self.speed
-
-    def _pursue(self, ctx: PlanContext, zbar: np.ndarray, team: list[tuple[int, Pose]]) -> tuple[float, float] | None:
-        """The goal of this UAV in the team's sequential greedy assignment (see the module).
-
-        A view is worth what Phi would lose if the camera saw nothing there: alpha x its
-        Zbar, plus 1 / |D| of each detected set it covers (a target seen again shrinks
-        to its measurement box, one not seen loses what the camera covered: either way
-        at least that much goes, up to the box). So a small set is revisited from one
-        view, and the set of a target lost long ago is swept like Zbar."""
-        weight = self.alpha * zbar.astype(float)
-        n = len(ctx.sets.targets)
-        # Once Zbar is down to TENTATIVE_AFTER of the town, the tentative targets (D's
-        # ids seen once, maybe false alarms) come first: see the module.
-        tentative = ctx.sets.tentative or {}
-        refute = bool(tentative) and zbar.sum() * self.grid.cell_area <= TENTATIVE_AFTER * self.free_area
-        specks: list[BaseGeometry] = []
-        for j in sorted(ctx.sets.targets):
-            z = ctx.sets.targets[j]
-            if z.is_empty:
-                continue
-            if refute and j in tentative and z.area < SPECK_M2:
-                specks.append(z)
-                continue
-            if refute and j in tentative:
-                w = self.grid.window(z.buffer(TENTATIVE_GROW_M))
-                if not w.empty:
-                    weight[w.r0 : w.r1, w.c0 : w.c1] += w.mask * TENTATIVE_WEIGHT
-                continue
-            if z.area <= self.box_area:
-                continue
-            w = self.grid.window(z)
-            if not w.empty:
-                weight[w.r0 : w.r1, w.c0 : w.c1] += w.mask / n
-        flat = weight.ravel()
-        want = weight > 0
-        for z in specks:
-            r, c = self.grid.cell_of(*z.representative_point().coords[0])
-            want[r, c] = True
-        if not want.any():
-            return None
-        cands = self._candidates(want)
-        if len(cands) > MAX_VIEWS:
-            # Large sets: views on a coarser lattice (a footprint is ten spacings wide).
-            stride = math.ceil(math.sqrt(len(cands) / MAX_VIEWS))
-            cands = [k for k in cands if k[0] % stride == 0 and k[1] % stride == 0]
-        views = [(k, self._view(k)) for k in cands]
-        views = [(k, idx) for k, idx in views if len(idx)]
-        if not views:
-            return None
-        keys = np.array([k for k, _ in views], dtype=float) * VIEW_SPACING_M
-        sizes = np.array([len(idx) for _, idx in views])
-        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-        cells = np.concatenate([idx for _, idx in views])
-        # Each speck, worth TENTATIVE_WEIGHT cells times the share of it a view exactly clears.
-        clears = [self._clearing(z, keys) for z in specks]
-        mine = None
-        for uav, pose in team:
-            value = self.grid.cell_area * np.add.reduceat(flat[cells], starts)
-            for c in clears:
-                value += c * (TENTATIVE_WEIGHT * self.grid.cell_area)
-            score = np.where(value > 0, value / (self._travel(pose, keys[:, 0], keys[:, 1]) + T0_S), -1.0)
-            i = int(np.argmax(score))  # ties: the first, in the sorted order of the views
-            if score[i] <= 0:
-                continue
-            flat[views[i][1]] = 0.0  # what this member's view takes is not worth the next one's trip
-            clears = [c * (1.0 - c[i]) for c in clears if c[i] < 1.0]
-            if uav == self.uav:
-                mine = (score[i], views[i][0], float(keys[i, 0]), float(keys[i, 1]))
-                break
-        if mine is None:
-            return None
-        self.goal = mine[1]
-        return mine[2], mine[3]
-
-    def _clearing(self, z: BaseGeometry, keys: np.ndarray) -> np.ndarray:
-        """The share of the small set z that each view (positions ``keys``) proves empty,
-        exactly: the disk inscribed in the footprint (for any heading), within the area,
-        minus the shadows, cleared the way the estimator clears a view
-        (:func:`setfleet.world.sensor.cleared`). A raster cell is too coarse for what is
-        left of a tentative target at a building's corner: a millimetre that the views
-        from one side leave (the margin by which cleared ground stops short of a
-        shadow's edge), and only a view from the other side clears."""
-        zx, zy = z.representative_point().coords[0]
-        near = np.hypot(keys[:, 0] - zx, keys[:, 1] - zy) <= self.reach_view
-        out = np.zeros(len(keys))
-        digest = shapely.to_wkb(z)
-        for i in np.flatnonzero(near):
-            k = (digest, float(keys[i, 0]), float(keys[i, 1]))
-            hit = self.speck_views.get(k)
-            if hit is None:
-                hit = self.speck_views[k] = self._share(float(keys[i, 0]), float(keys[i, 1]), z)
-            out[i] = hit
-        out[out < SPECK_SHARE * out.max(initial=0.0)] = 0.0  # only the views nearly as good as the best
-        return out
-
-    def _share(self, x: float, y: float, z: BaseGeometry) -> float:
-        """The mean share of z cleared from (x, y) and from eight points around it at the
-        turning radius: a UAV that goes for a goal circles it at that radius, and a place
-        leaves a set only once q + 1 views have cleared it."""
-        r = self.radius if math.isfinite(self.radius) else 0.5 * self.step_m
-        ring = [(r * math.cos(a), r * math.sin(a)) for a in np.arange(8) * (math.pi / 4)]
-        return float(np.mean([self._share_from(x + dx, y + dy, z) for dx, dy in [(0.0, 0.0), *ring]]))
-
-    def _share_from(self, x: float, y: float, z: BaseGeometry) -> float:
-        sensor, alt = self.model.sensor, self.scenario.uavs.altitude_m
-        disk = shapely.Point(x, y).buffer(self.reach_view, quad_segs=8)  # inscribed: inside the disk
-        fov = disk.intersection(sensor.area)
-        shadows = sensor.shadows(x, y, alt, 0.0)  # those on the heading-0 footprint, which holds the disk
-        if shadows:
-            fov = fov.difference(shapely.union_all(shadows))
-        seen = cleared(fov, self.scenario.free_space)
-        if seen.covers(z):
-            return 1.0
-        return float(z.intersection(seen).area / z.area) if z.area > 0 else 0.0
-
     # --- trackers: lanes too wide to hold ------------------------------------------------------
     def _track(self, ctx: PlanContext) -> tuple[float, float] | None:
         """Where this UAV goes as a tracker, or None if it is not one (see the module).
@@ -554,7 +342,7 @@ class SweepPlanner(Planner):
             if len(free) <= 1:
                 break
             c = z.centroid
-            who = min(free, key=lambda u: (float(self._travel(free[u], c.x, c.y)), u))
+            who = min(free, key=lambda u: (float(self.views.travel(free[u], c.x, c.y)), u))
             del free[who]
             if who == self.uav:
                 self.tracking = j
@@ -589,7 +377,10 @@ class SweepPlanner(Planner):
                 self.mode = "pass"
         if turn is None:
             self.mode = "pursue"
-            goal = self._pursue(ctx, zbar, self._team(ctx))
+            mine = self.views.pursue(ctx, zbar, self._team(ctx))
+            goal = None if mine is None else mine[1:]
+            if mine is not None:
+                self.goal = mine[0]
             if goal is None:
                 turn = self._ride(ctx.pose, self.v_lo)  # nothing to see: hold the lane
             else:
