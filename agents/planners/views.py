@@ -241,12 +241,15 @@ class Views:
 
     def _share_from(self, x: float, y: float, z: BaseGeometry) -> float:
         sensor, alt = self.model.sensor, self.scenario.uavs.altitude_m
-        disk = shapely.Point(x, y).buffer(self.reach, quad_segs=8)  # inscribed: inside the disk
-        fov = disk.intersection(sensor.area)
-        shadows = sensor.shadows(x, y, alt, 0.0)  # those on the heading-0 footprint, which holds the disk
-        if shadows:
-            fov = fov.difference(shapely.union_all(shadows))
-        seen = cleared(fov, self.scenario.free_space)
-        if seen.covers(z):
-            return 1.0
-        return float(z.intersection(seen).area / z.area) if z.area > 0 else 0.0
+        try:
+            disk = shapely.Point(x, y).buffer(self.reach, quad_segs=8)  # inscribed: inside the disk
+            fov = disk.intersection(sensor.area)
+            shadows = sensor.shadows(x, y, alt, 0.0)  # those on the heading-0 footprint, which holds the disk
+            if shadows:
+                fov = fov.difference(shapely.union_all(shadows))
+            seen = cleared(fov, self.scenario.free_space)
+            if seen.covers(z):
+                return 1.0
+            return float(z.intersection(seen).area / z.area) if z.area > 0 else 0.0
+        except shapely.errors.GEOSException:
+            return 0.0  # this view only steers: worth nothing rather than a planner that stops
