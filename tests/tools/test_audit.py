@@ -164,6 +164,47 @@ def test_the_audit_checks_only_targets_within_q_misses_and_counts_phantoms(small
     assert 9 not in rep.first_detected  # a phantom is no target
 
 
+def test_the_audit_checks_each_layer_a_target_must_be_in(small, tmp_path):
+    """q = 2: C_l holds every target missed at most l times. Target 0 is in the
+    published Zbar (C_2) and in C_1 but not in C_0: a violation of C_0 if the world
+    never missed it, none once it has been missed once (or twice)."""
+    from setfleet.protocol.detector import Layers
+
+    d = dict(DOC, steps=1)
+    d["uavs"] = dict(DOC["uavs"], count=1, start=[[20.0, 20.0, 0.8]])
+    d["sensor"] = {"detection_probability": 0.5, "max_misses": 2}
+    sc = from_dict(d)
+    everywhere = box(0, 0, 200, 200)
+    c0 = everywhere.difference(box(0, 0, 50, 50))  # target 0 at (30, 40) is not in it
+    targets = {1: box(140, 50, 160, 70), 2: box(90, 160, 110, 180)}
+    layers = Layers((c0, everywhere), {j: (z, z) for j, z in targets.items()})
+
+    def log(misses):
+        path = tmp_path / f"layers-{misses[0]}.mcap"
+        est = E.SetEstimate(targets, everywhere)
+        with open(path, "wb") as f:
+            w = LogWriter(f, "handmade", sc.to_toml(), detector=True)
+            w.set_period(sc.period_s)
+            truth = Truth(0, 0.0, tuple((j, x, y) for j, (x, y) in enumerate(sc.targets.positions)),
+                          ((0, 20.0, 20.0, 60.0, 0.8),), tuple(misses), ())
+            w.write(keys.WORLD_TRUTH, 0, truth.encode())
+            for cls, extra in ((Estimate, {}), (Fused, {"phi": E.phi(est, 1.0), "fov": box(0, 0, 10, 10)})):
+                m = cls(0, 0, 20.0, 20.0, 0.8, targets, everywhere, (), layers, None, None, **extra)
+                w.write(keys.estimate(0) if cls is Estimate else keys.fused(0), 0, m.encode())
+            w.finish()
+        return audit(path)
+
+    rep = log([0, 0, 0])
+    assert [(v.target, v.kind) for v in rep.violations] == [(0, "estimate C_0"), (0, "fused C_0")]
+    assert rep.violations[0].distance_m == pytest.approx(10.0)  # to the edge of the cut at y = 50
+    # 3 targets in 2 messages, each in C_0, C_1 and the published set.
+    assert rep.checks == 2 * 3 * 3
+    for n in (1, 2):
+        rep = log([n, 0, 0])
+        assert rep.ok and not rep.violations, rep.text()
+        assert rep.checks == 2 * 3 * 3 - 2 * n  # target 0 is no longer claimed by the layers below n
+
+
 def test_a_log_whose_estimates_are_json_audits_and_replays_the_same(small, tmp_path):
     """Issue 13: estimates are protobuf in a log now; a log written before, with JSON
     estimates (jsonschema channels), is audited and replayed by the channel's encoding,

@@ -10,7 +10,10 @@ With an imperfect detector (issue 12) the guarantee is "every target missed at m
 for the targets whose ``misses`` in ``world/truth`` are within that bound (the others
 are counted apart), and the false alarms the world made (``world/truth``
 ``false_alarms``) are counted, with what the UAVs made of them: still tentative,
-proven false, or (wrongly) confirmed.
+proven false, or (wrongly) confirmed. The layers are checked too: a set's C_l holds
+every target missed at most l times, so a target missed n times so far (``misses``
+counts the misses of that step's views too) must be in C_l for every l from n to q,
+in every estimate and fused message that carries ``layers``.
 
 The recorder's refusals (its ``rejections`` metadata) are reported too: a message it
 refused is not in the log, so its sets go unchecked. In a run without intruders there
@@ -38,7 +41,7 @@ PHI_REL_TOL = 1e-6
 class Violation:
     step: int
     uav: int
-    kind: str  # estimate | fused
+    kind: str  # estimate | fused, with " C_l" when the set is the layer C_l (l < q) of an imperfect detector
     target: int
     distance_m: float  # from the truth to the set it should be in
 
@@ -221,8 +224,10 @@ def _audit_step(rep: AuditReport, k: int, msgs: list) -> None:
             rep.fused_at.add((m.uav, k))
     pts = {j: shapely.Point(x, y) for j, x, y in truth.targets}
     over = set()
+    misses = None
     if truth.misses is not None:
-        over = {j for (j, _, _), n in zip(truth.targets, truth.misses) if n > rep.max_misses}
+        misses = {j: n for (j, _, _), n in zip(truth.targets, truth.misses)}
+        over = {j for j, n in misses.items() if n > rep.max_misses}
     for f in truth.false_alarms or ():
         rep.phantoms.setdefault(f.id, (k, f.uav))
     rep.last_step = k
@@ -239,6 +244,16 @@ def _audit_step(rep: AuditReport, k: int, msgs: list) -> None:
             rep.checks += 1
             if not s.covers(p):
                 rep.violations.append(Violation(k, m.uav, kind, j, float(s.distance(p)) if not s.is_empty else math.inf))
+            if m.layers is not None and misses is not None:
+                # C_l holds every target missed at most l times: so this one, in C_l
+                # for every l from its misses so far up to q (C_q is s, above).
+                low = m.layers.targets[j] if j in m.targets else m.layers.undetected
+                for layer in range(misses[j], len(low)):
+                    c = low[layer]
+                    rep.checks += 1
+                    if not c.covers(p):
+                        rep.violations.append(Violation(k, m.uav, f"{kind} C_{layer}", j,
+                                                        float(c.distance(p)) if not c.is_empty else math.inf))
         if isinstance(m, Fused):
             n = len(m.targets)
             phi = sum(z.area for z in m.targets.values()) / max(1, n) + rep.alpha * m.undetected.area
