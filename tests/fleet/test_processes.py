@@ -117,7 +117,7 @@ def test_a_uav_killed_at_step_0_never_holds_up_the_start(tmp_path):
     r = run(["run", str(sc), "--out", str(out), "--quiet"])
     assert r.returncode == 0, r.stderr
     c = contents(out / "log.mcap")
-    assert not any(key.startswith("uav/0/") for key, _ in c)
+    assert [key for key, _ in c if key.startswith("uav/0/")] == []
     assert ("uav/1/fused", 14) in c and ("uav/2/fused", 14) in c
     r = run(["run", str(sc), "--out", str(tmp_path / "inproc"), "--quiet", "--executor", "inprocess"])
     assert differences(out / "log.mcap", tmp_path / "inproc" / "log.mcap") == []
