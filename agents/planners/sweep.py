@@ -51,10 +51,11 @@ Moving targets, lanes too wide to hold: trackers
     does. Phi is then mostly Zbar, which the fleet cannot shrink, plus the mean set of
     the detected targets, which it can: a target left alone has a set that grows to
     the size of Zbar (paper-moving, seed 1: 196,519 m2 at step 120), a target seen every
-    few steps keeps a set about its measurement box. So there the confirmed target of
-    largest set takes the nearest UAV, which flies to its set's centroid, finds it and
-    goes on to the next largest; the others ride the front (:meth:`_track`). Tentative
-    targets are left to the views. On paper-moving (seeds 1-3) the time-mean Phi over
+    few steps keeps a set about its measurement box. So there the confirmed targets of
+    largest set, ``TRACKERS`` at most, each take the nearest UAV still free, which flies
+    to its set's centroid and circles the target once found (another set becomes the
+    largest as soon as this one is a box again); at least one UAV rides the front
+    (:meth:`_track`). Tentative targets are left to the views. On paper-moving (seeds 1-3) the time-mean Phi over
     steps 100-300 went from 235,593 / 223,417 / 303,414 m2 to 200,344 / 202,752 /
     201,460, with Zbar as before; on the generated towns whose lanes cannot be held
     it fell or stayed (docs/quality/README.md). Lanes that hold keep their UAVs on the
