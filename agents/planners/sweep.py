@@ -55,7 +55,12 @@ Moving targets, lanes too wide to hold: trackers
     largest set, ``TRACKERS`` at most, each take the nearest UAV still free, which flies
     to its set's centroid and circles the target once found (another set becomes the
     largest as soon as this one is a box again); at least one UAV rides the front
-    (:meth:`_track`). Tentative targets are left to the views. On paper-moving (seeds 1-3) the time-mean Phi over
+    (:meth:`_track`). A tentative target (an imperfect detector) comes before them
+    while its set is small enough for a view to cover, smallest first: it is then
+    confirmed, or refuted by q + 1 views that find nothing, before it grows into a set
+    no view refutes and that stays in Phi for ever (paper-moving, p 0.8, q 2, 0.05 false
+    alarms, seeds 1-4: false alarms older than 30 steps left unproven 24 / 16 / 32 / 24
+    -> 11 / 0 / 9 / 2, and Phi lower on every seed). On paper-moving (seeds 1-3) the time-mean Phi over
     steps 100-300 went from 235,593 / 223,417 / 303,414 m2 to 200,344 / 202,752 /
     201,460, with Zbar as before; on the generated towns whose lanes cannot be held
     it fell or stayed (docs/quality/README.md). Lanes that hold keep their UAVs on the
@@ -97,6 +102,7 @@ TOP_MARGIN_M = 5.0  # at the far edge the racetrack rides this far past the last
 TRACK_LOOKAHEAD_M = 20.0  # pure pursuit on a racetrack's straight
 HEADING_TOL = 0.3  # a U-turn starts once the heading is this close to the straight's
 TRACKERS = 2  # lanes too wide to hold: at most this many UAVs track (1 measured slightly worse)
+TENTATIVE_TRACK_M2 = 5000.0  # ... tentative targets first while their set is this small (about a view's disk)
 
 
 class SweepPlanner(Planner):
@@ -329,14 +335,17 @@ class SweepPlanner(Planner):
     def _track(self, ctx: PlanContext) -> tuple[float, float] | None:
         """Where this UAV goes as a tracker, or None if it is not one (see the module).
 
-        The ``TRACKERS`` confirmed targets of largest set (the sets that grow fastest)
-        each take the nearest member of the team still free (travel time to the set's
-        centroid; ties by UAV id), leaving at least one member to ride the front. One
-        tracker goes from target to target: once it finds one, that set is a box again
-        and another set is the largest."""
+        First the tentative targets whose set is still under ``TENTATIVE_TRACK_M2``,
+        smallest first, then the confirmed targets, largest set first (the sets that grow
+        fastest): ``TRACKERS`` of them each take the nearest member of the team still
+        free (travel time to the set's centroid; ties by UAV id), leaving at least one
+        member to ride the front. One tracker goes from target to target: once it finds
+        one, that set is a box again and another set is the largest."""
         tentative = ctx.sets.tentative or {}
-        sets = sorted(((z.area, j, z) for j, z in ctx.sets.targets.items() if j not in tentative and not z.is_empty),
-                      key=lambda t: (-t[0], t[1]))
+        # New false alarms first, while a view can still cover their set and so refute them.
+        small = sorted((z.area, j, z) for j, z in ctx.sets.targets.items() if j in tentative and 0 < z.area <= TENTATIVE_TRACK_M2)
+        sets = small + sorted(((z.area, j, z) for j, z in ctx.sets.targets.items() if j not in tentative and not z.is_empty),
+                              key=lambda t: (-t[0], t[1]))
         team = self._team(ctx)
         free = dict(team)
         for _, j, z in sets[:TRACKERS]:

@@ -178,8 +178,8 @@ def test_a_speck_left_at_a_building_corner_is_sought_from_where_a_view_clears_it
 def test_where_lanes_cannot_be_held_the_nearest_uav_tracks_the_largest_detected_set():
     """3 UAVs on 500 m: the racetracks cannot span their lanes, so the confirmed targets
     of largest set, 2 at most, each take the nearest UAV still free; the others, and
-    every UAV where the lanes can be held (4 UAVs), ride the front. Tentative targets do
-    not take a tracker."""
+    every UAV where the lanes can be held (4 UAVs), ride the front. A tentative target
+    comes first while its set is small."""
     sc = field(3, speed=5.0)
     poses = {0: Pose(80.0, 60.0, math.pi / 2), 1: Pose(250.0, 60.0, math.pi / 2), 2: Pose(420.0, 60.0, math.pi / 2)}
     near_2 = box(440.0, 300.0, 480.0, 340.0)  # the larger set, nearest UAV 2
@@ -200,8 +200,13 @@ def test_where_lanes_cannot_be_held_the_nearest_uav_tracks_the_largest_detected_
     m = modes(sc, {0: near_0, 1: near_2})
     assert m[2][:2] == ("track", 1) and m[2][2] < 0  # to the north-east of a UAV heading north: a right turn
     assert m[0][:2] == ("track", 0) and m[1][0] == "front"
-    m = modes(sc, {0: near_0, 1: near_2}, {1: (2, 9)})  # 1 may be a false alarm
-    assert m[0][:2] == ("track", 0) and m[1][0] == m[2][0] == "front"
+    # A tentative target (maybe a false alarm) comes first while a view can cover its set,
+    # smallest first; not once its set has grown past that.
+    wide = box(380.0, 300.0, 480.0, 400.0)  # 10,000 m2
+    m = modes(sc, {0: box(40.0, 300.0, 120.0, 380.0), 1: near_2, 3: wide}, {1: (2, 9), 3: (1, 4)})
+    assert m[2][:2] == ("track", 1) and m[0][:2] == ("track", 0) and m[1][0] == "front"
+    m = modes(sc, {1: near_2, 3: wide}, {1: (2, 9), 3: (1, 4)})
+    assert m[2][:2] == ("track", 1) and m[0][0] == m[1][0] == "front"
     m = modes(sc, {0: near_0, 1: near_2, 2: box(240.0, 400.0, 290.0, 450.0)})  # the largest set, nearest UAV 1
     assert m[1][:2] == ("track", 2) and m[2][:2] == ("track", 1) and m[0][0] == "front"  # TRACKERS, one left
     held = field(4, speed=4.0)
