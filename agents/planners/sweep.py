@@ -133,7 +133,6 @@ class SweepPlanner(Planner):
         self.unseen_later: tuple[int, np.ndarray] | None = None  # (pass, lane cells no later pass sees)
         self.goal: tuple | None = None  # the view last pursued (diagnostics)
         self.views = Views(scenario, self.model, self.grid, self.fovs, min(self.half_across, self.half_along), self.radius)
-        self.reach_view = self.views.reach
         self.mode = "sweep"
         self.last: dict = {}
 
@@ -388,12 +387,10 @@ class SweepPlanner(Planner):
         if turn is None:
             self.mode = "pursue"
             mine = self.views.pursue(ctx, zbar, self._team(ctx))
-            goal = None if mine is None else mine[1:]
-            if mine is not None:
-                self.goal = mine[0]
-            if goal is None:
+            if mine is None:
                 turn = self._ride(ctx.pose, self.v_lo)  # nothing to see: hold the lane
             else:
-                turn = turn_towards(ctx.pose, *goal)
+                self.goal, gx, gy = mine
+                turn = turn_towards(ctx.pose, gx, gy)
         self.last = {"mode": self.mode, "pass": self.pass_index, "goal": self.goal, "tracking": self.tracking}
         return rollout(ctx.pose, (turn,), self.scenario)

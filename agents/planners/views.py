@@ -194,7 +194,6 @@ class Views:
         cells = np.concatenate([idx for _, idx in views])
         # Each speck, worth TENTATIVE_WEIGHT cells times the share of it a view exactly clears.
         clears = [self._clearing(z, keys) for z in specks]
-        mine = None
         for uav, pose in team:
             value = self.grid.cell_area * np.add.reduceat(flat[cells], starts)
             for c in clears:
@@ -206,9 +205,8 @@ class Views:
             flat[views[i][1]] = 0.0  # what this member's view takes is not worth the next one's trip
             clears = [c * (1.0 - c[i]) for c in clears if c[i] < 1.0]
             if uav == ctx.uav:
-                mine = (score[i], views[i][0], float(keys[i, 0]), float(keys[i, 1]))
-                break
-        return None if mine is None else mine[1:]
+                return views[i][0], float(keys[i, 0]), float(keys[i, 1])
+        return None
 
     def _clearing(self, z: BaseGeometry, keys: np.ndarray) -> np.ndarray:
         """The share of the small set z that each view (positions ``keys``) proves empty,

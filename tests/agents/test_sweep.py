@@ -156,7 +156,7 @@ def test_a_speck_left_at_a_building_corner_is_sought_from_where_a_view_clears_it
     p.pass_index = len(p.passes)
 
     def clears(x, y):  # the disk inscribed in the footprint, from (x, y), as the estimator clears it
-        fov = Point(x, y).buffer(p.reach_view - 1.0).intersection(sensor.area)
+        fov = Point(x, y).buffer(p.views.reach - 1.0).intersection(sensor.area)
         fov = fov.difference(unary_union(sensor.shadows(x, y, sc.uavs.altitude_m, 0.0)))
         return cleared(fov, sc.free_space).covers(speck)
 
