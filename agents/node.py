@@ -98,6 +98,10 @@ class UavActor(Actor):
         f = scenario.faults
         self.kill_at = min((k.at_step for k in f.kills if k.uav == uav), default=None)
         self.freeze_at = {fr.at_step for fr in f.freezes if fr.uav == uav}
+        # Lockstep: where the scenario brings each UAV back from a freeze (the world waits
+        # for it there), and the step this one last came back at.
+        self.back_steps = {j: f.back_steps(j) for j in range(scenario.uavs.count)} if wall_period_s is None else {}
+        self.back_at = -1
         self.paused = False
         self.held: list[tuple[str, bytes]] = []
         # Seconds spent per phase, one entry a step: measurement only (the bench reads
@@ -185,8 +189,13 @@ class UavActor(Actor):
             self._try_fuse(out)
 
     def resume(self, out: Outbox) -> None:
-        """Back from a freeze: what arrived meanwhile is handled now, in order."""
+        """Back from a freeze: what arrived meanwhile is handled now, in order. In lockstep
+        it rejoins at the step the scenario brings it back at, which the world waits for."""
         self.paused = False
+        back = [s for s in self.back_steps.get(self.uav, ()) if s > self.k]
+        if back:
+            self.back_at = min(back)
+            self._resync(self.back_at, out)
         held, self.held = self.held, []
         for key, payload in held:
             self.on_message(key, payload, out)
@@ -220,6 +229,8 @@ class UavActor(Actor):
         msg = self.decode(key, payload)
         if msg is None:
             return
+        if msg.step < self.back_at:
+            return  # sent while this UAV was frozen, for a step it does not take part in
         self.timings["decode"].append(time.perf_counter() - t)
         if isinstance(msg, Detections):
             self._on_detections(msg, out)
@@ -271,6 +282,13 @@ class UavActor(Actor):
         self.fov = self.sensor.visible(p.x, p.y, z, p.heading)
         boxes = [(d.target, G.grown_box(d.box)) for d in msg.detections]
         self.waiting_for = set(msg.served) & set(self.neighbours) if msg.served else set(self.neighbours)
+        for j in self.waiting_for - self.live:
+            if msg.step in self.back_steps.get(j, ()):
+                # Served back from its freeze: its estimate is on its way, though its token
+                # may not be yet; waited for like a neighbour whose link dropped.
+                self.live.add(j)
+                if self.clock is not None:
+                    self.away.setdefault(j, self.clock())
         if msg.deadline is not None:
             self.deadline = msg.deadline
         self.resync_lead = 2
@@ -384,7 +402,7 @@ class UavActor(Actor):
         """Jump to step ``target``: the sets predicted forward, the pose held, step abandoned."""
         if target <= self.k or target >= self.scenario.steps or self.phase == "done":
             return
-        log.warning("%s: behind at step %d, catching up to step %d", self.name, self.k, target)
+        log.warning("%s: away at step %d, rejoining at step %d", self.name, self.k, target)
         self.sets = E.predict(self.sets, self.motion, target - self.k)
         self.k = target
         self.resyncs += 1

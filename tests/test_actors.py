@@ -16,7 +16,7 @@ from setfleet.protocol import keys
 from setfleet.protocol.bus import Actor, InMemoryBus
 from setfleet.protocol.messages import Detections, Estimate, Fused, State, Truth, decode_for_key
 from setfleet.protocol.scenario import load_scenario, with_overrides
-from setfleet.world.node import WorldActor
+from setfleet.world.node import AWAY_S, WorldActor
 
 
 class Box:
@@ -169,8 +169,6 @@ class Clock:
 
 
 def test_in_lockstep_the_world_waits_out_a_token_the_scenario_did_not_take():
-    from setfleet.world.node import AWAY_S
-
     sc = scenario()
     w, out, clock = WorldActor(sc), Box(), Clock()
     w.clock = clock
@@ -209,6 +207,35 @@ def test_a_kill_or_freeze_of_the_scenario_is_not_waited_for():
     w.on_message(keys.state(1), state(1, 1, sc), out)
     w.on_peer("uav/2", False, out)  # killed at step 1, as the scenario says: no wait
     assert [m.served for k, m in out.take() if k == keys.detections(0)] == [(0, 1)]
+
+
+def _served(out):
+    return [m.served for k, m in out.take() if k == keys.detections(0)]
+
+
+@pytest.mark.parametrize("back", [True, False])
+def test_in_lockstep_the_world_waits_for_a_frozen_uav_at_the_step_it_is_back(back):
+    sc = scenario(**{"faults.freezes": [{"uav": 1, "at_step": 0, "steps": 2}]})
+    assert sc.faults.freezes[0].back_step == 2
+    w, out = WorldActor(sc), Box()
+    w.clock = Clock()
+    for i in range(3):
+        w.on_message(keys.state(i), state(0, i, sc), out)
+    w.on_peer("uav/1", False, out)  # frozen, as the scenario says: not waited for while away
+    assert _served(out) == [(0, 1, 2)]
+    for i in (0, 2):
+        w.on_message(keys.state(i), state(1, i, sc), out)
+    assert _served(out) == [(0, 2)]
+    for i in (0, 2):
+        w.on_message(keys.state(i), state(2, i, sc), out)
+    assert out.take() == [] and w.k == 2  # step 2 waits for UAV 1, however long it takes to wake
+    if back:
+        w.on_message(keys.state(1), state(2, 1, sc), out)  # its token may come after its state
+        assert _served(out) == [(0, 1, 2)] and not w.rejected
+    else:
+        w.clock.t += AWAY_S + 0.1
+        w.on_tick(w.clock.t, out)
+        assert _served(out) == [(0, 2)]
 
 
 def test_in_lockstep_a_uav_waits_out_a_neighbour_gone_unscheduled():

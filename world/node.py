@@ -3,9 +3,12 @@
 It owns the ground truth. At step k it waits for the state of every UAV it served at
 k-1 that is still alive, computes each one's visible FoV and detections, publishes
 ``uav/<i>/detections`` (with the list of UAVs served at k) and ``world/truth``, then
-moves the targets to k+1. A UAV that comes back from a freeze is not waited for: it is
-served again from the first step whose state it sends in time (it may send the state of
-a later step early, up to MAX_EARLY steps ahead: that one is kept for its step).
+moves the targets to k+1. A UAV frozen by the scenario is not waited for while it is
+away; in lockstep it is waited for at the step the scenario brings it back at
+(``Freeze.back_step``), so a freeze run does not depend on how fast the UAV wakes. A UAV
+that fell behind otherwise is served again from the first step whose state it sends in
+time (it may send the state of a later step early, up to MAX_EARLY steps ahead: that one
+is kept for its step).
 
 In realtime mode the barrier holds for step 0 only: from then on step k happens at
 t0 + k x wall period, with whatever states are in, and each UAV is given a deadline
@@ -62,6 +65,14 @@ class WorldActor(Actor):
         self.late_steps = 0  # realtime: steps served more than a period late
         self.away: dict[int, float] = {}  # lockstep: UAV -> when its token went, still waited for
         self.waited_out = 0  # UAVs that came back before AWAY_S (measurement)
+        # Lockstep: step -> UAVs back from a freeze then (and not killed by then), waited for.
+        self.back: dict[int, set[int]] = {}
+        if wall_period_s is None:
+            killed = {k.uav: k.at_step for k in scenario.faults.kills}
+            for f in scenario.faults.freezes:
+                if f.back_step < scenario.steps and killed.get(f.uav, scenario.steps) > f.back_step:
+                    self.back.setdefault(f.back_step, set()).add(f.uav)
+        self.back_wait_since: float | None = None
 
     def stats(self) -> dict:
         return {"timings": {"world_step": self.step_times}, "late_steps": self.late_steps, "waited_out": self.waited_out}
@@ -112,6 +123,8 @@ class WorldActor(Actor):
         if not isinstance(msg, State):
             self.reject(key, f"unexpected {type(msg).__name__}")
             return
+        if msg.uav in self.back.get(msg.step, ()) and msg.step >= self.k:
+            self.alive.add(msg.uav)  # back from its freeze: its token may come a moment later
         if msg.uav >= self.scenario.uavs.count or msg.uav not in self.alive:
             self.reject(key, f"UAV {msg.uav} is not in the run")
         elif msg.step == self.k and msg.uav not in self.states:
@@ -130,6 +143,12 @@ class WorldActor(Actor):
         for i in [i for i, t in self.away.items() if now_s - t > AWAY_S]:
             log.warning("world: uav/%d unreachable for %.0f s; stepping on without it", i, AWAY_S)
             self._drop(i, out)
+        if self.back_wait_since is not None and now_s - self.back_wait_since > AWAY_S:
+            late = self.back.pop(self.k, set()) - set(self.states)
+            log.warning("world: %s not back from a freeze at step %d after %.0f s; stepping on without",
+                        ", ".join(f"uav/{i}" for i in sorted(late)), self.k, AWAY_S)
+            self.back_wait_since = None
+            self._try_step(out)
         if self.wall_period_s is not None and self.t0 is not None and not self.finished:
             if now_s >= self.t0 + self.k * self.wall_period_s:
                 self._try_step(out, on_time=True)
@@ -145,6 +164,11 @@ class WorldActor(Actor):
             return  # the clock decides, not the barrier
         if not realtime and (any(i not in self.states for i in self.expected) or not self.states):
             return
+        if not realtime and self.back.get(self.k, set()) - set(self.states):
+            if self.back_wait_since is None and self.clock is not None:
+                self.back_wait_since = self.clock()
+            return
+        self.back_wait_since = None
         if realtime and self.clock is not None and self.clock() - (self.t0 + self.k * self.wall_period_s) > self.wall_period_s:
             self.late_steps += 1  # served more than a period late: the machine is too slow
         t0 = time.perf_counter()

@@ -104,9 +104,17 @@ class Kill:
 
 @dataclass(frozen=True)
 class Freeze:
+    """UAV ``uav`` pauses once its state of ``at_step`` is out and is back at step
+    ``at_step + steps`` (``back_step``): lockstep waits for it there, so a freeze run
+    is one run whatever the machine's load."""
+
     uav: int
     at_step: int
     steps: int
+
+    @property
+    def back_step(self) -> int:
+        return self.at_step + self.steps
 
 
 @dataclass(frozen=True)
@@ -125,6 +133,10 @@ class Faults:
         without it. Any other disappearance is the transport's (a router restarted, a link
         stalled past its lease), which lockstep waits out."""
         return any(f.uav == uav and f.at_step <= step + 1 for f in self.kills + self.freezes)
+
+    def back_steps(self, uav: int) -> frozenset[int]:
+        """The steps at which ``uav`` comes back from its freezes."""
+        return frozenset(f.back_step for f in self.freezes if f.uav == uav)
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ pytestmark = pytest.mark.slow  # real fleets of processes (or benches of them)
 STEPS = 40
 # Rows whose every decision is a function of (seed, sender, receiver, step): the
 # in-process executor must give exactly the same messages.
-LOCKSTEP = ("none", "drop", "delay", "partition", "kill")
+LOCKSTEP = ("none", "drop", "delay", "partition", "kill", "freeze")
 
 
 @pytest.mark.parametrize("row", ROWS, ids=[r.name for r in ROWS])
@@ -26,12 +26,13 @@ def test_fault_row(row, tmp_path):
     assert res.unlogged == {}, "published messages missing from the log"
     c = contents(res.out / "log.mcap")
     killed = {k["uav"] for k in row.faults.get("kills", [])}
-    frozen = {f["uav"]: f["at_step"] + f["steps"] for f in row.faults.get("freezes", [])}
+    frozen = {f["uav"]: (f["at_step"], f["at_step"] + f["steps"]) for f in row.faults.get("freezes", [])}
     for i in set(range(3)) - killed - set(frozen):
         assert (f"uav/{i}/fused", STEPS - 1) in c, f"UAV {i} stopped stepping"
-    for i, back in frozen.items():
-        # Back from the freeze, it catches up with the fleet (how soon depends on load).
-        assert any(key == f"uav/{i}/fused" and k >= back for key, k in c), f"UAV {i} never rejoined"
+    for i, (at, back) in frozen.items():
+        # Away from its state of step `at` on, back at step `back` whatever the load.
+        fused = sorted(k for key, k in c if key == f"uav/{i}/fused")
+        assert fused == [*range(at), *range(back, STEPS)], f"UAV {i} fused steps {fused}"
     statuses = res.links
     if "drop" in row.name:
         assert statuses["dropped"] > 0

@@ -4,8 +4,9 @@ Deterministic (FIFO delivery, actors in a fixed order), so the same scenario and
 give byte-identical logs; used by tests and benchmarks, and by ``--executor
 inprocess``. The faults of ``[faults]`` that are about processes are emulated at the
 points the UAV itself marks: a kill removes it once it has halted; a freeze cuts it
-off the bus once it has paused (its peers see it die, what is sent meanwhile is lost,
-as past a Zenoh lease) and puts it back when the world reaches the end of the freeze.
+off the bus once it has paused and the world has served its last state (its peers see
+it die, what is sent meanwhile is lost, as past a Zenoh lease: long after that state is
+served) and puts it back when the world reaches the end of the freeze.
 """
 
 from __future__ import annotations
@@ -63,7 +64,7 @@ def run_inprocess(
             for u in uavs:
                 if u.halted:
                     bus.kill(u)
-                elif u.paused and u not in frozen and u in bus.actors:
+                elif u.paused and u not in frozen and u in bus.actors and world.k > u.k:
                     frozen.append(u)
                     bus.detach(u)
             for u in list(frozen):
