@@ -304,7 +304,12 @@ class UavActor(Actor):
     def _estimate(self, cls, sets: E.SetEstimate, **extra):
         p = self.pose
         if not sets.plain:
-            extra["layers"] = sets.layers
+            if cls is Estimate:
+                # Only the estimate carries C_0 .. C_{q-1}: the neighbours fuse them. The
+                # fused message, for the log, carries C_q: its layers are what this UAV
+                # fused from the logged estimates, and they were most of a q = 3 log
+                # (docs/architecture.md, section 8).
+                extra["layers"] = sets.layers
             if sets.tentative is not None:
                 extra["tentative"] = dict(sets.tentative)
                 extra["proven_false"] = tuple(sorted(sets.proven_false))

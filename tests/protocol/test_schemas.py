@@ -84,7 +84,8 @@ def test_the_published_schemas_are_the_code_s_and_they_refuse_a_broken_payload(l
 def test_a_detector_log_publishes_the_schemas_of_its_optional_fields_and_its_payloads_match(tmp_path):
     """Issue 12: with an imperfect detector the log's schemas describe layers,
     tentative, proven_false, misses and false_alarms, and every payload (which carries
-    them) matches them and the schemas of a perfect run as well."""
+    them: the layers in the estimates only) matches them and the schemas of a perfect
+    run as well."""
     from setfleet.protocol.messages import DETECTOR_SCHEMAS, schema_of
 
     sc = with_overrides(load_scenario("paper-static"), **{
@@ -106,6 +107,8 @@ def test_a_detector_log_publishes_the_schemas_of_its_optional_fields_and_its_pay
                 continue
             d = json.loads(message.data)
             fields |= set(d)
+            if channel.topic.endswith("/fused"):
+                assert "layers" not in d and "tentative" in d  # C_q only: the layers travel in estimates
             jsonschema.validate(d, json.loads(schema.data), cls=jsonschema.Draft202012Validator)
             plain = next(t.SCHEMA for t in TYPES if f"setfleet.{t.TYPE}" == schema.name)
             jsonschema.validate(d, plain, cls=jsonschema.Draft202012Validator)

@@ -13,7 +13,8 @@ are counted apart), and the false alarms the world made (``world/truth``
 proven false, or (wrongly) confirmed. The layers are checked too: a set's C_l holds
 every target missed at most l times, so a target missed n times so far (``misses``
 counts the misses of that step's views too) must be in C_l for every l from n to q,
-in every estimate and fused message that carries ``layers``.
+in every message that carries ``layers``: every estimate (and the fused messages of
+logs written before 16 Dec, which carried them too).
 
 The recorder's refusals (its ``rejections`` metadata) are reported too: a message it
 refused is not in the log, so its sets go unchecked. In a run without intruders there
