@@ -113,7 +113,7 @@ class AuditReport:
         lines = [
             f"log        {self.path}",
             f"scenario   {self.scenario_name}: {self.steps} steps, {self.uavs} UAVs, {self.targets} targets",
-            f"messages   " + ", ".join(f"{k} {v}" for k, v in sorted(self.messages.items())),
+            "messages   " + ", ".join(f"{k} {v}" for k, v in sorted(self.messages.items())),
             f"contain    {self.checks} checks, {len(self.violations)} violations",
         ]
         if self.rejected:
