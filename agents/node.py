@@ -17,6 +17,7 @@ from contextlib import contextmanager
 from setfleet.agents import estimator as E
 from setfleet.agents.dynamics import Pose, step
 from setfleet.agents import geometry as G
+from setfleet.agents import holes as H
 from setfleet.agents.geometry import EMPTY
 from setfleet.agents.model import derive
 from setfleet.agents.planners import make_planner
@@ -76,6 +77,10 @@ class UavActor(Actor):
         self.false_alarms = sensor.false_alarm_rate > 0
         self.sets = E.initial(self.free, self.max_misses, self.false_alarms)  # predicted k|k-1
         self.local: E.SetEstimate | None = None  # k|k, after correction
+        # What goes on the wire and into fusion: the local sets without the free space's
+        # holes (agents/holes.py); fusion puts them back.
+        self.holes = H.Holes(self.free)
+        self.wire: E.SetEstimate | None = None
         self.k = 0
         self.phase = "idle"  # idle -> detections -> neighbours -> (next step) ... -> done
         # step -> sender -> (estimate, wall time it is available at: receipt + injected latency)
@@ -181,8 +186,9 @@ class UavActor(Actor):
             self.deadline += self.wall_period_s
             self.waiting_for = set(self.neighbours)
             self.local = self.sets
+            self.wire = H.fill(self.local, self.holes)
             self.fov = EMPTY
-            out.publish(keys.estimate(self.uav), self._estimate(Estimate, self.local).encode())
+            out.publish(keys.estimate(self.uav), self._estimate(Estimate, self.wire).encode())
             self._waiting_since = time.perf_counter()
             self.phase = "neighbours"
             self.skipped += 1
@@ -295,7 +301,8 @@ class UavActor(Actor):
         with self._timed("correct"):
             self.local = E.correct(self.sets, self.fov, boxes, self.free, (self.uav, self.k))
         with self._timed("encode"):
-            payload = self._estimate(Estimate, self.local).encode()
+            self.wire = H.fill(self.local, self.holes)
+            payload = self._estimate(Estimate, self.wire).encode()
         out.publish(keys.estimate(self.uav), payload)
         self._waiting_since = time.perf_counter()
         self.phase = "neighbours"
@@ -374,7 +381,7 @@ class UavActor(Actor):
             self._remember(msg)
             links.append(Link(msg.uav, "delivered", k - msg.step))
         with self._timed("fuse"):
-            fused = E.fuse(self.local, received)
+            fused = H.restore(E.fuse(self.wire, received), self.holes) if received else self.local
             fused = E.bound_complexity(fused, self.max_vertices, SIMPLIFY_TOL_M, self.max_target_vertices)
         ctx = PlanContext(self.uav, k, self.pose, fused, tuple(self.known[j] for j in sorted(self.known)), self.scenario, self.sensor)
         with self._timed("plan"):

@@ -297,9 +297,12 @@ def test_a_lone_uav_corrects_fuses_and_moves_on_its_own_detections():
     assert [k for k, _ in sent] == [keys.estimate(0), keys.fused(0), keys.state(0)]
     est, fused, nxt = (m for _, m in sent)
     assert isinstance(est, Estimate) and isinstance(fused, Fused) and est.step == fused.step == 0
-    # no neighbour: the fused sets are its own, and Zbar lost what the camera saw
-    assert fused.undetected.equals(est.undetected)
-    assert est.undetected.area < sc.free_space.area
+    # no neighbour: the fused sets are its own, and Zbar lost what the camera saw; the
+    # estimate carries them without the buildings' holes, which the fused sets keep
+    holes = sum(len(p.interiors) for p in getattr(sc.free_space, "geoms", [sc.free_space]))
+    assert holes > 0 and len(est.undetected.interiors) == 0 and len(fused.undetected.interiors) == holes
+    assert fused.undetected.equals(est.undetected.intersection(sc.free_space))
+    assert fused.undetected.area < sc.free_space.area
     assert fused.phi >= 0 and fused.fov.area > 0
     assert nxt.step == 1 and math.dist((nxt.x, nxt.y), (x, y)) == pytest.approx(sc.uavs.speed_mps * sc.period_s)
 

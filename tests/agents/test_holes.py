@@ -1,0 +1,111 @@
+"""Sets on the wire without the free space's holes (setfleet.agents.holes): filling a set
+never loses a point of it, and fusing filled sets then putting the holes back gives the
+fusion of the sets themselves. Hypothesis draws towns and camera cuts to try to break it."""
+
+from __future__ import annotations
+
+import numpy as np
+import shapely
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from shapely import affinity
+from shapely.geometry import Point, box
+
+from setfleet.agents import estimator as E
+from setfleet.agents import geometry as G
+from setfleet.agents.holes import Holes, fill, restore, ring_key
+
+AREA = box(0, 0, 200, 200)
+
+
+def test_a_ring_has_one_key_wherever_it_starts_and_whichever_way_it_turns():
+    p = np.asarray(box(10, 10, 30, 40).exterior.coords)[:-1]
+    keys = set()
+    for k in range(len(p)):
+        for q in (np.roll(p, k, axis=0), np.roll(p[::-1], k, axis=0)):
+            keys.add(ring_key(np.vstack([q, q[:1]])))
+    assert len(keys) == 1
+    assert ring_key(np.asarray(box(10, 10, 30, 41).exterior.coords)) not in keys
+
+
+@st.composite
+def towns(draw):
+    """A town of 1-5 buildings (boxes and rotated boxes that do not touch), and 1-4
+    UAVs' sets: the free space less what their cameras saw, a camera at times right
+    against a wall or over a whole building's surroundings."""
+    buildings = []
+    for _ in range(draw(st.integers(1, 5))):
+        x, y = draw(st.floats(20, 160)), draw(st.floats(20, 160))
+        w, h = draw(st.floats(5, 30)), draw(st.floats(5, 30))
+        b = affinity.rotate(box(x, y, x + w, y + h), draw(st.sampled_from([0, 0, 17, 45])), origin="centroid")
+        if b.within(AREA.buffer(-1)) and all(b.distance(o) > 0.5 for o in buildings):
+            buildings.append(b)
+    free = AREA.difference(shapely.union_all(buildings))
+    sets = []
+    for _ in range(draw(st.integers(1, 4))):
+        s = free
+        for _ in range(draw(st.integers(0, 4))):
+            if buildings and draw(st.booleans()):
+                # A camera over a building: its surroundings cleared, or one wall's strip.
+                b = buildings[draw(st.integers(0, len(buildings) - 1))]
+                cut = b.buffer(draw(st.sampled_from([3.0, 0.001]))) if draw(st.booleans()) else box(*b.bounds).buffer(4).intersection(
+                    box(b.bounds[0] - 8, b.bounds[1] - 8, b.bounds[0] + 2, b.bounds[3] + 8))
+            else:
+                cx, cy, r = draw(st.floats(0, 200)), draw(st.floats(0, 200)), draw(st.floats(3, 50))
+                cut = affinity.rotate(box(cx - r, cy - r, cx + r, cy + r), draw(st.floats(0, 90)))
+            s = G.subtract(s, G.erode(cut.intersection(free), G.EPS_M))
+        sets.append(s)
+    return free, buildings, sets
+
+
+def _points_in(g, n=60, seed=0):
+    rng = np.random.default_rng(seed)
+    x0, y0, x1, y1 = g.bounds
+    pts = rng.uniform((x0, y0), (x1, y1), size=(n * 4, 2))
+    return pts[shapely.contains_xy(g, pts[:, 0], pts[:, 1])][:n]
+
+
+@settings(max_examples=40, deadline=None, derandomize=True)
+@given(towns())
+def test_filled_sets_fuse_to_the_fusion_of_the_sets(town):
+    free, buildings, sets = town
+    holes = Holes(free)
+    filled = [holes.fill(s) for s in sets]
+    for s, f in zip(sets, filled):
+        assert s.difference(f).area < 1e-9  # never less
+        assert abs(f.intersection(free).area - s.area) < 1e-6  # and nothing more in the free space
+        assert sum(len(p.interiors) for p in getattr(f, "geoms", [f])) <= sum(len(p.interiors) for p in getattr(s, "geoms", [s]))
+    want = G.intersect_all(sets[0], sets[1:])
+    got = holes.restore(G.intersect_all(filled[0], filled[1:]))
+    assert got.symmetric_difference(want).area < 1e-6
+    pts = _points_in(want)
+    assert shapely.contains_xy(got.buffer(1e-9), pts[:, 0], pts[:, 1]).all()  # outer: every point kept
+    # And the holes are back: no point inside a building.
+    for b in buildings:
+        assert got.intersection(b).area < 1e-6
+
+
+def test_an_estimate_is_filled_and_restored_set_by_set_keeping_which_sets_are_one():
+    free = AREA.difference(box(50, 50, 80, 90))
+    holes = Holes(free)
+    z = free.difference(box(0, 0, 20, 20))
+    est = E.SetEstimate({1: z, 2: box(100, 100, 110, 110)}, z)
+    wire = fill(est, holes)
+    assert wire.targets[1] is wire.undetected and not wire.undetected.interiors  # one object stays one
+    assert wire.targets[2] is est.targets[2]  # nothing to fill: the very set
+    back = restore(wire, holes)
+    assert back.undetected is est.undetected  # the set it came from, not a copy
+    assert back.undetected.intersection(box(50, 50, 80, 90)).area == 0
+    assert not Holes(AREA)  # no building: nothing to do
+    assert fill(est, Holes(AREA)) is est
+
+
+def test_a_point_beside_a_wall_stays_in_a_fused_set():
+    free = AREA.difference(box(50, 50, 80, 90))
+    holes = Holes(free)
+    a = free.difference(box(0, 0, 40, 200))
+    b = free.difference(box(150, 0, 200, 200))
+    got = holes.restore(G.intersect_all(holes.fill(a), [holes.fill(b)]))
+    for p in [(49.999, 70), (80.001, 70), (65, 49.999), (65, 90.001)]:
+        assert got.covers(Point(p))
+    assert not got.covers(Point(65, 70))
