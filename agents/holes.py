@@ -36,18 +36,17 @@ from setfleet.agents import geometry as G
 KEY_DECIMALS = 6  # rings equal to 1e-6 m: GEOS copies a hole's vertices from the free space
 
 
-def ring_key(coords: np.ndarray) -> bytes:
-    """A ring's vertices (closing one dropped, rounded) from its smallest vertex on, in the
-    direction whose next vertex is the smaller: the same key wherever a ring starts and
-    whichever way it turns."""
-    p = np.round(np.asarray(coords)[:-1, :2], KEY_DECIMALS) + 0.0  # + 0.0: -0.0 is 0.0
-    if len(p) < 3:
-        return b""
-    i = int(np.lexsort((p[:, 1], p[:, 0]))[0])
-    fwd = np.roll(p, -i, axis=0)
-    back = np.roll(fwd[::-1], 1, axis=0)
-    a, b = fwd[1], back[1]
-    return (fwd if (a[0], a[1]) <= (b[0], b[1]) else back).tobytes()
+def ring_keys(rings: np.ndarray) -> list[tuple]:
+    """Each ring's box, vertex count and enclosed area, rounded: what a hole of a set must
+    share with a hole of the free space to be taken for it. (A ring that shared them
+    without being it would be filled all the same: a larger set, still outer; for a
+    building's rectangle they make it that rectangle.) All in GEOS, a ring at a time in C."""
+    if not len(rings):
+        return []
+    b = np.round(shapely.bounds(rings), KEY_DECIMALS) + 0.0  # + 0.0: -0.0 is 0.0
+    n = shapely.get_num_coordinates(rings)
+    a = np.round(shapely.area(shapely.polygons(rings)), KEY_DECIMALS - 2) + 0.0
+    return list(zip(*b.T.tolist(), n.tolist(), a.tolist()))
 
 
 class Holes:
@@ -57,10 +56,8 @@ class Holes:
         self.free = free
         rings = [r for p in getattr(free, "geoms", [free]) for r in p.interiors]
         self.rings = rings
-        self.keys = {ring_key(shapely.get_coordinates(r)) for r in rings}
+        self.keys = set(ring_keys(np.asarray(rings, dtype=object)))
         self.boxes = np.array([r.bounds for r in rings]).reshape(-1, 4)  # xmin, ymin, xmax, ymax
-        # A ring is worth its key only if its box is a hole's (to the nearest cm).
-        self.box_keys = {tuple(np.round(b, 2)) for b in self.boxes}
         pts = np.array([Polygon(r).representative_point().coords[0] for r in rings]).reshape(-1, 2)
         self.xs, self.ys = pts[:, 0], pts[:, 1]  # a point inside each hole
         # id -> (set, its filled or restored counterpart), from this call and the one before.
@@ -94,18 +91,20 @@ class Holes:
         """g without the holes that are holes of the free space (g itself if none)."""
         if g.is_empty or not self.keys:
             return g
-        parts, changed = [], False
-        for p in getattr(g, "geoms", [g]):
-            inner = p.interiors
-            if not len(inner):
-                parts.append(p)
-                continue
-            boxes = np.round(shapely.bounds(np.asarray(inner, dtype=object)), 2)
-            kept = [r for r, b in zip(inner, boxes)
-                    if tuple(b) not in self.box_keys or ring_key(shapely.get_coordinates(r)) not in self.keys]
-            if len(kept) < len(inner):
+        polys = shapely.get_parts(g)
+        inner = shapely.get_num_interior_rings(polys)
+        if not inner.any():
+            return g
+        rings = shapely.get_rings(polys)  # each part's shell, then its holes
+        keys = ring_keys(rings)
+        parts, changed, at = [], False, 0
+        for p, n in zip(polys, inner.tolist()):
+            holes = range(at + 1, at + 1 + n)
+            kept = [rings[i] for i in holes if keys[i] not in self.keys]
+            at += 1 + n
+            if len(kept) < n:
                 changed = True
-                p = Polygon(p.exterior, kept)
+                p = Polygon(rings[at - 1 - n], kept)
             parts.append(p)
         if not changed:
             return g
@@ -132,14 +131,15 @@ class Holes:
         near = np.flatnonzero((b[:, 0] < x1) & (b[:, 2] > x0) & (b[:, 1] < y1) & (b[:, 3] > y0))
         if not len(near):
             return g  # no hole within reach: g is in the free space already
-        near = near[shapely.contains_xy(g, self.xs[near], self.ys[near])]
-        if not len(near):
-            return g
         parts = list(getattr(g, "geoms", [g]))
         holes: list[list] = [list(p.interiors) for p in parts]
-        for i in near:
-            k = 0 if len(parts) == 1 else int(np.flatnonzero(shapely.contains_xy(np.asarray(parts, dtype=object), self.xs[i], self.ys[i]))[0])
-            holes[k].append(self.rings[i])
+        found = False
+        for p, h in zip(parts, holes):
+            inside = near[shapely.contains_xy(p, self.xs[near], self.ys[near])]
+            h.extend(self.rings[i] for i in inside)
+            found = found or len(inside) > 0
+        if not found:
+            return g
         polys = [Polygon(p.exterior, h) for p, h in zip(parts, holes)]
         out = polys[0] if len(polys) == 1 else MultiPolygon(polys)
         return out if out.is_valid else G.intersect(g, G.near(self.free, g))

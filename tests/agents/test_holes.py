@@ -13,19 +13,17 @@ from shapely.geometry import Point, box
 
 from setfleet.agents import estimator as E
 from setfleet.agents import geometry as G
-from setfleet.agents.holes import Holes, fill, restore, ring_key
+from setfleet.agents.holes import Holes, fill, restore, ring_keys
 
 AREA = box(0, 0, 200, 200)
 
 
 def test_a_ring_has_one_key_wherever_it_starts_and_whichever_way_it_turns():
-    p = np.asarray(box(10, 10, 30, 40).exterior.coords)[:-1]
-    keys = set()
-    for k in range(len(p)):
-        for q in (np.roll(p, k, axis=0), np.roll(p[::-1], k, axis=0)):
-            keys.add(ring_key(np.vstack([q, q[:1]])))
-    assert len(keys) == 1
-    assert ring_key(np.asarray(box(10, 10, 30, 41).exterior.coords)) not in keys
+    p = np.asarray(affinity.rotate(box(10, 10, 30, 40), 17).exterior.coords)[:-1]
+    rings = [shapely.linearrings(np.vstack([q, q[:1]])) for k in range(len(p)) for q in (np.roll(p, k, axis=0), np.roll(p[::-1], k, axis=0))]
+    assert len(set(ring_keys(np.asarray(rings, dtype=object)))) == 1
+    other = [box(10, 10, 30, 41).exterior, box(10, 10, 30, 40).exterior]
+    assert not set(ring_keys(np.asarray(other, dtype=object))) & set(ring_keys(np.asarray(rings[:1], dtype=object)))
 
 
 @st.composite
