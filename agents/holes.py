@@ -8,11 +8,12 @@ So an estimate carries its sets with those holes filled, and a UAV puts them bac
 after fusing.
 
 Soundness (every set stays outer). Let F be the free space and H_1 .. H_n its holes.
-``fill`` takes out of a set S only a hole h of S whose ring is, vertex for vertex up to
-1e-6 m, the ring of some H_i; then fill(S) = S union h union ..., a superset of S, so
-it holds every target S holds. And fill(S) intersected with F is S: what was added is
-h, which lies in H_i grown by at most 1e-6 m, so outside F but for a sliver along the
-wall of at most that width (which only enlarges the set). Fusion (eqs 12-13) intersects
+``fill`` only takes holes out of a set S, so fill(S) = S union h union ... is a
+superset of S: it holds every target S holds, whichever holes it fills. It fills a
+hole h of S whose box, vertex count and enclosed area are, to 1e-6, those of some H_i:
+then h is H_i (GEOS copies the free space's vertices into the holes it leaves), and
+fill(S) meet F is S. (A hole that matched without being a building would make fill(S)
+meet F larger than S: still outer, only less tight.) Fusion (eqs 12-13) intersects
 sets that each hold the target, and so does it on filled sets: fill(A) meet fill(B)
 holds A meet B, and meets F in (fill(A) meet F) meet (fill(B) meet F) = A meet B. So
 ``restore``, the fused set meet F, gives the fusion of the sets themselves. It puts back
