@@ -401,7 +401,9 @@ class UavActor(Actor):
         u = self.scenario.uavs
         self.pose = step(self.pose, plan.turns[0], u.speed_mps, self.scenario.period_s, u.max_turn_rad)
         with self._timed("predict"):
-            self.sets = E.predict(fused, self.motion)
+            # Moving targets: grown without the buildings' holes, which the growth puts
+            # back (it meets the free space), at a third of the vertices (agents/holes.py).
+            self.sets = E.predict(H.fill(fused, self.holes) if self.motion.reach_m > 0 else fused, self.motion)
         self.k += 1
         self.phase = "detections"
         self._publish_state(out)
