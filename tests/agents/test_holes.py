@@ -107,3 +107,30 @@ def test_a_point_beside_a_wall_stays_in_a_fused_set():
     for p in [(49.999, 70), (80.001, 70), (65, 49.999), (65, 90.001)]:
         assert got.covers(Point(p))
     assert not got.covers(Point(65, 70))
+
+
+@settings(max_examples=40, deadline=None, derandomize=True)
+@given(towns(), st.sampled_from([0.5, 5.0, 15.0]), st.sampled_from(["disk", "box"]))
+def test_a_set_grown_filled_is_the_set_grown(town, reach, perturbation):
+    free, buildings, sets = town
+    holes = Holes(free)
+    motion = E.Motion(reach, perturbation, free)
+    for s in sets:
+        want, got = motion.grow(s), motion.grow(holes.fill(s))
+        assert got.symmetric_difference(want).area < 1e-6 * max(1.0, want.area)
+        pts = _points_in(want, seed=1)
+        assert shapely.contains_xy(got.buffer(1e-9), pts[:, 0], pts[:, 1]).all()
+        for b in buildings:
+            assert got.intersection(b).area < 1e-6
+
+
+def test_a_building_with_cleared_ground_round_it_is_not_filled_and_does_not_regrow():
+    b = box(50, 50, 80, 90)
+    free = AREA.difference(b)
+    holes = Holes(free)
+    s = free.difference(b.buffer(3.0))  # a camera saw all round it: the hole is b and a ring
+    motion = E.Motion(0.5, "disk", free)
+    assert holes.fill(s) is s
+    grown = motion.grow(holes.fill(free.difference(box(0, 0, 10, 10))))
+    assert grown.intersection(b).area < 1e-6  # a filled building is a hole again once grown
+    assert motion.grow(holes.fill(s)).intersection(b.buffer(2.0)).area < 1e-6  # nothing grows from its walls
