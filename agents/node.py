@@ -30,8 +30,9 @@ from setfleet.protocol.scenario import Scenario
 
 log = logging.getLogger(__name__)
 
-# A Zbar or Z_j with more vertices than this is outer-simplified by SIMPLIFY_TOL_M (it
-# then gains at most perimeter x tol of area; below the cap, sets are exact). Every set
+# A Zbar or Z_j with more vertices than this, counted without the buildings' holes (as
+# sent), is outer-simplified by SIMPLIFY_TOL_M (it then gains at most perimeter x tol of
+# area; below the cap, sets are exact; the holes go back exact after). Every set
 # is decoded, fused and encoded by every neighbour each step, so the caps set the cost:
 # on paper-moving, 256 against 1500 halves the CPU and the log for 0.7 % more mean Phi;
 # a Z_j (a blob around one target) needs fewer: 128 cuts 15 % of the CPU of 24 UAVs on
@@ -381,8 +382,11 @@ class UavActor(Actor):
             self._remember(msg)
             links.append(Link(msg.uav, "delivered", k - msg.step))
         with self._timed("fuse"):
-            fused = H.restore(E.fuse(self.wire, received), self.holes) if received else self.local
+            # Simplified without the buildings' holes, which then go back exact: the cap
+            # counts the vertices the fleet cut, and a simplification never shrinks a wall.
+            fused = E.fuse(self.wire, received) if received else self.wire
             fused = E.bound_complexity(fused, self.max_vertices, SIMPLIFY_TOL_M, self.max_target_vertices)
+            fused = H.restore(fused, self.holes)
         ctx = PlanContext(self.uav, k, self.pose, fused, tuple(self.known[j] for j in sorted(self.known)), self.scenario, self.sensor)
         with self._timed("plan"):
             plan = self.planner.plan(ctx)
