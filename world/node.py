@@ -68,10 +68,12 @@ class WorldActor(Actor):
         # Lockstep: step -> UAVs back from a freeze then (and not killed by then), waited for.
         self.back: dict[int, set[int]] = {}
         if wall_period_s is None:
-            killed = {k.uav: k.at_step for k in scenario.faults.kills}
-            for f in scenario.faults.freezes:
-                if f.back_step < scenario.steps and killed.get(f.uav, scenario.steps) > f.back_step:
-                    self.back.setdefault(f.back_step, set()).add(f.uav)
+            faults = scenario.faults
+            for i in range(scenario.uavs.count):
+                killed = min((k.at_step for k in faults.kills if k.uav == i), default=scenario.steps)
+                for step in faults.back_steps(i):
+                    if step < min(killed, scenario.steps):
+                        self.back.setdefault(step, set()).add(i)
         self.back_wait_since: float | None = None
 
     def stats(self) -> dict:
