@@ -18,6 +18,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Iterator
 
+import mcap.writer
+import zstandard
 from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
@@ -36,7 +38,35 @@ REJECTIONS_METADATA = "rejections"
 # compressed on its own, and successive steps, which repeat most of each other's sets,
 # share nothing: once the run has ended cleanly the log is written again in chunks this
 # large (paper-static with an imperfect detector, 150 steps: 8.5 MB -> 1.7 MB).
-COMPACT_CHUNK_BYTES = 16 * 1024 * 1024
+COMPACT_CHUNK_BYTES = 64 * 1024 * 1024
+# ... and compressed at this zstd level, not the library's 3: its longer matches find the
+# vertices that successive steps, an estimate and its fused message, and an imperfect
+# detector's layers repeat (paper-static, p 0.8, q 3, 150 steps: 1.20 -> 0.68 MB, with
+# q 0 0.30 -> 0.24 MB; 17 as small as 19 in 60 % of the time). Level 17 compresses about
+# 12 MB a second here, so past COMPACT_FAST_BYTES of messages (a large fleet's log, which
+# would keep its recorder up for minutes) a log takes ``COMPACT_FAST_LEVEL``.
+COMPACT_LEVEL = 17
+COMPACT_FAST_LEVEL = 9
+COMPACT_FAST_BYTES = 256 * 1024 * 1024
+
+
+class _Zstd:
+    """What ``mcap.writer`` calls for a chunk (``zstandard.compress``), at a chosen level.
+    mcap 1.6 has no parameter for it; its Writer looks the module up when it compresses."""
+
+    def __init__(self, level: int):
+        self._c = zstandard.ZstdCompressor(level=level)
+
+    def compress(self, data: bytes) -> bytes:
+        return self._c.compress(data)
+
+
+def _message_bytes(path: Path) -> int:
+    with open(path, "rb") as f:
+        stats = make_reader(f).get_summary()
+    if stats is None:
+        return 0
+    return sum(c.uncompressed_size for c in stats.chunk_indexes)
 
 
 def compact(path: str | Path) -> None:
@@ -46,25 +76,35 @@ def compact(path: str | Path) -> None:
     the old one only once complete (a crash meanwhile leaves the old one)."""
     path = Path(path)
     tmp = path.with_name(path.name + ".compacting")
+    level = COMPACT_LEVEL if _message_bytes(path) <= COMPACT_FAST_BYTES else COMPACT_FAST_LEVEL
+    default = mcap.writer.zstandard
     with open(path, "rb") as src, open(tmp, "wb") as dst:
-        w = Writer(dst, compression=CompressionType.ZSTD, chunk_size=COMPACT_CHUNK_BYTES)
-        sid: dict[int, int] = {}
-        cid: dict[int, int] = {}
-        for rec in StreamReader(src, skip_magic=False).records:
-            if isinstance(rec, Header):
-                w.start(profile=rec.profile, library=rec.library)
-            elif isinstance(rec, Schema) and rec.id not in sid:
-                sid[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
-            elif isinstance(rec, Channel) and rec.id not in cid:
-                cid[rec.id] = w.register_channel(rec.topic, rec.message_encoding, sid.get(rec.schema_id, 0), dict(rec.metadata))
-            elif isinstance(rec, Message):
-                w.add_message(cid[rec.channel_id], rec.log_time, rec.data, rec.publish_time, rec.sequence)
-            elif isinstance(rec, Metadata):
-                w.add_metadata(rec.name, dict(rec.metadata))
-            elif isinstance(rec, Attachment):
-                w.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
-        w.finish()
+        mcap.writer.zstandard = _Zstd(level)
+        try:
+            _copy(src, dst)
+        finally:
+            mcap.writer.zstandard = default
     os.replace(tmp, path)
+
+
+def _copy(src: IO[bytes], dst: IO[bytes]) -> None:
+    w = Writer(dst, compression=CompressionType.ZSTD, chunk_size=COMPACT_CHUNK_BYTES)
+    sid: dict[int, int] = {}
+    cid: dict[int, int] = {}
+    for rec in StreamReader(src, skip_magic=False).records:
+        if isinstance(rec, Header):
+            w.start(profile=rec.profile, library=rec.library)
+        elif isinstance(rec, Schema) and rec.id not in sid:
+            sid[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
+        elif isinstance(rec, Channel) and rec.id not in cid:
+            cid[rec.id] = w.register_channel(rec.topic, rec.message_encoding, sid.get(rec.schema_id, 0), dict(rec.metadata))
+        elif isinstance(rec, Message):
+            w.add_message(cid[rec.channel_id], rec.log_time, rec.data, rec.publish_time, rec.sequence)
+        elif isinstance(rec, Metadata):
+            w.add_metadata(rec.name, dict(rec.metadata))
+        elif isinstance(rec, Attachment):
+            w.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
+    w.finish()
 
 
 class LogWriter:
