@@ -7,6 +7,7 @@ without mixing.
 
 from __future__ import annotations
 
+import functools
 import re
 
 ROOT = "setfleet"
@@ -71,8 +72,12 @@ def parse(rest: str) -> tuple[str, int | None]:
     return m.group(2), int(m.group(1))
 
 
+@functools.lru_cache(maxsize=1 << 16)
 def matches(pattern: str, key: str) -> bool:
-    """Zenoh-style matching of a relative key by a pattern with ``*`` and ``**``."""
+    """Zenoh-style matching of a relative key by a pattern with ``*`` and ``**``.
+
+    Cached: the in-process bus asks it of every subscription for every message, about the
+    same few hundred keys each step (a 24-UAV step spent 13 % of its CPU here)."""
     return _match(pattern.split("/"), key.split("/"))
 
 
