@@ -356,7 +356,7 @@ def intersect_all(a: BaseGeometry, others: list[BaseGeometry]) -> BaseGeometry:
             if not c.is_empty:
                 cuts.append(c)
     out = base
-    for b in full:
+    for b in _alike_near(full, base):
         out = intersect(out, near(b, out))
     if cuts and not out.is_empty:
         # The cuts share edges with the set they come from; on rare near-coincident
@@ -368,6 +368,26 @@ def intersect_all(a: BaseGeometry, others: list[BaseGeometry]) -> BaseGeometry:
             if not any(b is f for f in full):
                 out = intersect(out, b)
     return out
+
+
+def _alike_near(full: list[BaseGeometry], base: BaseGeometry) -> list[BaseGeometry]:
+    """The sets of ``full`` within reach of ``base`` (:func:`near`), each once.
+
+    A small base (a target's set) is mostly met by the Zbars of the UAVs that have not
+    detected it: on a complete graph of 24, 23 sets that differ only where each camera
+    cut them, and are the same set around the base. Clipped to the base's box and put in
+    GEOS's normal form (the same point set, its rings in a canonical order and start),
+    those are equal vertex for vertex, and one overlay takes them all. Only the order of
+    vertices changes, never a point: the intersection is the same set."""
+    if len(full) < 3:
+        return full
+    x0, y0, x1, y1 = base.bounds
+    m = WINDOW_MARGIN_M
+    out = []
+    for b in full:
+        c = _geos("near", shapely.clip_by_rect, b, x0 - m, y0 - m, x1 + m, y1 + m)
+        out.append(shapely.normalize(b if c is None else c))
+    return [g for g, _ in _distinct(tuple(out))]
 
 
 def subtract(a: BaseGeometry, b: BaseGeometry) -> BaseGeometry:

@@ -349,6 +349,27 @@ def test_intersect_all_is_the_same_whoever_fuses():
     assert all(shapely.equals_exact(r, results[0], tolerance=0.0) for r in results)
 
 
+def test_a_small_set_meets_a_fleets_zbars_as_one_set_where_they_agree():
+    # A target's set, fused with the Zbars of the UAVs that have not detected it: copies
+    # of one set, each cut by its own camera. Around the target they agree, and one
+    # overlay takes them all; a camera that cut near the target keeps its copy apart.
+    rng = np.random.default_rng(3)
+    common, held, cams = fleet_sets(rng, 8)
+    target = Point(150, 150).buffer(25, quad_segs=8)
+    far = [g for g, c in zip(held, cams) if c.distance(target) > 5]
+    assert len(far) >= 3
+    assert len(G._alike_near(far, target)) == 1
+    near_cut = G.subtract(common, box(140, 140, 200, 200))
+    assert len(G._alike_near([*far, near_cut], target)) == 2
+    for others in (far, [*far, near_cut], [*held, near_cut]):
+        exact = G.polygonal(shapely.intersection_all([target, *others]))
+        got = G.intersect_all(target, list(others))
+        assert holds(got, exact)
+        assert got.symmetric_difference(exact).area < 1e-6
+        again = G.intersect_all(others[-1], [target, *list(others)[:-1]])  # another UAV's order
+        assert shapely.equals_exact(got, again, tolerance=0.0)
+
+
 def test_intersect_all_is_outer_whatever_the_window():
     # Sets that share vertices but differ far from them: the window misses part of the
     # difference, and the result may be loose, never smaller than the intersection.
