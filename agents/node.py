@@ -102,7 +102,7 @@ class UavActor(Actor):
         # way the executor (or the supervisor) does the rest at a point that does not
         # depend on timing: kill, or stop and later resume.
         f = scenario.faults
-        self.kill_at = min((k.at_step for k in f.kills if k.uav == uav), default=None)
+        self.kill_at = f.kill_step(uav)
         self.freeze_at = {fr.at_step for fr in f.freezes if fr.uav == uav}
         # Lockstep: where the scenario brings each UAV back from a freeze (the world waits
         # for it there), and the step this one last came back at.

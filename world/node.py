@@ -70,9 +70,10 @@ class WorldActor(Actor):
         if wall_period_s is None:
             faults = scenario.faults
             for i in range(scenario.uavs.count):
-                killed = min((k.at_step for k in faults.kills if k.uav == i), default=scenario.steps)
+                killed = faults.kill_step(i)
+                end = scenario.steps if killed is None else min(killed, scenario.steps)
                 for step in faults.back_steps(i):
-                    if step < min(killed, scenario.steps):
+                    if step < end:
                         self.back.setdefault(step, set()).add(i)
         self.back_wait_since: float | None = None
 

@@ -134,6 +134,10 @@ class Faults:
         stalled past its lease), which lockstep waits out."""
         return any(f.uav == uav and f.at_step <= step + 1 for f in self.kills + self.freezes)
 
+    def kill_step(self, uav: int) -> int | None:
+        """The step at which ``uav`` is killed (its first kill), None if never."""
+        return min((k.at_step for k in self.kills if k.uav == uav), default=None)
+
     def back_steps(self, uav: int) -> frozenset[int]:
         """The steps at which ``uav`` comes back from its freezes."""
         return frozenset(f.back_step for f in self.freezes if f.uav == uav)
