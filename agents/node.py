@@ -229,6 +229,11 @@ class UavActor(Actor):
             self._try_fuse(out)
 
     def on_message(self, key: str, payload: bytes, out: Outbox) -> None:
+        if self.halted:
+            # Killed by the scenario, the SIGKILL still to land: under load the others may
+            # be steps ahead by then, and an estimate from there would make it catch up and
+            # publish again (a kill at step 0 then showed up in the log).
+            return
         if self.paused:
             self.held.append((key, payload))
             return
@@ -418,7 +423,7 @@ class UavActor(Actor):
 
     def _resync(self, target: int, out: Outbox) -> None:
         """Jump to step ``target``: the sets predicted forward, the pose held, step abandoned."""
-        if target <= self.k or target >= self.scenario.steps or self.phase == "done":
+        if target <= self.k or target >= self.scenario.steps or self.phase in ("done", "halted"):
             return
         log.warning("%s: away at step %d, rejoining at step %d", self.name, self.k, target)
         self.sets = E.predict(self.sets, self.motion, target - self.k)

@@ -266,6 +266,34 @@ def test_in_lockstep_a_uav_waits_out_a_neighbour_gone_unscheduled():
     assert {l.sender: l.status for l in sent[0][1].links} == {1: "delivered", 2: "delivered"}
 
 
+@pytest.mark.parametrize("at_step", [0, 1])
+def test_a_uav_killed_by_the_scenario_stays_silent_until_its_kill_lands(at_step):
+    # Over processes the SIGKILL lands a moment after the UAV halts; under load its
+    # neighbours may be steps ahead by then. Their estimates must not make it catch up.
+    sc = scenario(steps=8, **{"faults.kills": [{"uav": 0, "at_step": at_step}]})
+    others = [UavActor(sc, i) for i in (1, 2)]
+    ahead = []
+    for u in others:
+        o = Box()
+        u.start(o)
+        o.take()
+        u.on_message(keys.detections(u.uav), detections_for(sc, u.uav), o)
+        ahead.append(o.take()[0][1])
+    u0, out = UavActor(sc, 0), Box()
+    u0.start(out)
+    if at_step == 1:
+        u0.on_message(keys.detections(0), detections_for(sc, 0), out)
+        for e in ahead:
+            u0.on_message(keys.estimate(e.uav), e.encode(), out)
+        assert [k for k, _ in out.take()] == [keys.state(0), keys.estimate(0), keys.fused(0)]  # its last sets
+    assert u0.halted and out.take() == []
+    for step in (4, 5):
+        for e in ahead:
+            later = Estimate(**{**e.__dict__, "step": step})
+            u0.on_message(keys.estimate(e.uav), later.encode(), out)
+    assert out.take() == [] and u0.halted and u0.resyncs == 0
+
+
 def test_the_world_finishes_after_its_last_step():
     sc = scenario(steps=2)
     w, out = WorldActor(sc), Box()
