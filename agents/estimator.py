@@ -287,7 +287,9 @@ def fuse(own: SetEstimate, received: Iterable[SetEstimate]) -> SetEstimate:
     """Eqs 12-13: union of D, intersection of everything that holds each target.
 
     For target j, a neighbour that detected j contributes Z_lj; one that did not
-    contributes its Zbar_l, which holds j since j is undetected for it.
+    contributes its Zbar_l, which holds j since j is undetected for it. A set may come
+    as a :class:`~setfleet.agents.geometry.Based` (base minus the region a camera cut,
+    issue 13), which :func:`~setfleet.agents.geometry.meet` takes as that set.
     """
     received = list(received)
     if not received:
@@ -297,9 +299,8 @@ def fuse(own: SetEstimate, received: Iterable[SetEstimate]) -> SetEstimate:
     ids = set(own.targets).union(*(r.targets for r in received))
     targets = {}
     for j in sorted(ids):
-        z = own.targets.get(j, own.undetected)
-        targets[j] = G.intersect_all(z, [r.targets.get(j, r.undetected) for r in received])
-    return SetEstimate(targets, G.intersect_all(own.undetected, [r.undetected for r in received]))
+        targets[j] = G.meet([s.targets.get(j, s.undetected) for s in (own, *received)])
+    return SetEstimate(targets, G.meet([s.undetected for s in (own, *received)]))
 
 
 def _fuse_layered(own: SetEstimate, received: list[SetEstimate]) -> SetEstimate:

@@ -361,7 +361,7 @@ def intersect_all(a: BaseGeometry, others: list[BaseGeometry]) -> BaseGeometry:
     if cuts and not out.is_empty:
         # The cuts share edges with the set they come from; on rare near-coincident
         # edges GEOS returns an invalid polygon (nested holes). The plain overlay then.
-        cut = _geos("intersect_all", lambda: shapely.difference(out, shapely.union_all(cuts)))
+        cut = _geos("intersect_all", lambda: shapely.difference(out, shapely.disjoint_subset_union_all(cuts)))
         if cut is not None:
             return cut
         for b in rest:
@@ -388,6 +388,69 @@ def _alike_near(full: list[BaseGeometry], base: BaseGeometry) -> list[BaseGeomet
         c = _geos("near", shapely.clip_by_rect, b, x0 - m, y0 - m, x1 + m, y1 + m)
         out.append(shapely.normalize(b if c is None else c))
     return [g for g, _ in _distinct(tuple(out))]
+
+
+class Based:
+    """A set given as ``base`` minus ``region`` (shared bases, issue 13): a neighbour's set
+    sent as what its camera cut from a base that both UAVs hold, bit for bit."""
+
+    __slots__ = ("base", "region")
+
+    def __init__(self, base: BaseGeometry, region: BaseGeometry):
+        self.base, self.region = base, region
+
+
+def cut_from(base: BaseGeometry, s: BaseGeometry) -> BaseGeometry | None:
+    """A region c such that base minus c is s, for s that is base cut in a few places;
+    None when too much of s differs from base for a small region (send s itself).
+
+    c is the window of :func:`_window` (a box around every place where base has points
+    that s lacks) minus s, the cut :func:`intersect_all` takes. Sound whatever the box:
+    c lies outside s, so base minus c keeps every point of s that base holds, and a
+    base that holds the targets (the prediction of a sound fused set) keeps them all.
+    Exact where the box covers base minus s and s lies within base, which a correction
+    (a prediction minus what a camera saw) always does: base minus c is then s.
+    """
+    if base.is_empty or s.is_empty:
+        return None
+    w = _window(_Base(base, shapely.get_coordinates(base)), s, shapely.get_coordinates(s))
+    if w is None:
+        return None
+    if not w:
+        return EMPTY
+    inside = _geos("cut_from", shapely.clip_by_rect, base, *w)
+    if inside is None:
+        inside = shapely.box(*w)
+    return subtract(inside, near(s, inside))
+
+
+def cut_all(base: BaseGeometry, regions: list[BaseGeometry]) -> BaseGeometry:
+    """base minus the union of ``regions``, the same on every UAV that holds the same
+    sets: each region once, in an order fixed by its vertices. The base itself where
+    GEOS fails (it holds the result: outer)."""
+    if base.is_empty:
+        return EMPTY
+    rs = [(g, p) for g, p in _distinct(tuple(r for r in regions if not r.is_empty))]
+    if not rs:
+        return base
+    rs.sort(key=lambda r: _order_key(r[1]))
+    u = rs[0][0] if len(rs) == 1 else _geos("cut_all union", shapely.disjoint_subset_union_all, [g for g, _ in rs])
+    out = None if u is None else _geos("cut_all", shapely.difference, base, u)
+    return base if out is None else out
+
+
+def meet(sets: list[BaseGeometry | Based]) -> BaseGeometry:
+    """The intersection of ``sets``, where a :class:`Based` set is its base minus its
+    region: the regions cut from one base are subtracted from it once, in one overlay,
+    where each of those sets in full would take one overlay each (:func:`intersect_all`
+    with the rest). The same point set as the intersection of the sets in full."""
+    full = [g for g in sets if not isinstance(g, Based)]
+    groups: dict[int, tuple[BaseGeometry, list[BaseGeometry]]] = {}
+    for g in sets:
+        if isinstance(g, Based):
+            groups.setdefault(id(g.base), (g.base, []))[1].append(g.region)
+    full += [cut_all(base, regions) for base, regions in groups.values()]
+    return intersect_all(full[0], full[1:])
 
 
 def subtract(a: BaseGeometry, b: BaseGeometry) -> BaseGeometry:
