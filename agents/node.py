@@ -26,6 +26,7 @@ from setfleet.protocol import graph, keys
 from setfleet.protocol.bus import Actor, Outbox
 from setfleet.protocol.links import LinkModel
 from setfleet.protocol.messages import Detections, Estimate, Fused, Layers, Link, State
+from setfleet.agents.shared import SharedBases
 from setfleet.protocol.scenario import Scenario
 
 log = logging.getLogger(__name__)
@@ -82,6 +83,10 @@ class UavActor(Actor):
         # holes (agents/holes.py); fusion puts them back.
         self.holes = H.Holes(self.free)
         self.wire: E.SetEstimate | None = None
+        # Shared bases (agents/shared.py): the sets sent as cuts of the base, and
+        # ``shared``, this UAV's own sets as it fuses them (as its neighbours take them).
+        self.bases = SharedBases(self.free, self.max_misses == 0 and not self.false_alarms)
+        self.shared: E.SetEstimate | None = None
         self.k = 0
         self.phase = "idle"  # idle -> detections -> neighbours -> (next step) ... -> done
         # step -> sender -> (estimate, wall time it is available at: receipt + injected latency)
@@ -126,7 +131,7 @@ class UavActor(Actor):
     def stats(self) -> dict:
         # REPAIRS is per process: in a processes run, this UAV's.
         return {"timings": {k: v for k, v in self.timings.items()}, "resyncs": self.resyncs, "skipped": self.skipped,
-                "repairs": dict(G.REPAIRS)}
+                "repairs": dict(G.REPAIRS), "cuts": dict(self.bases.counts)}
 
     # --- actor interface ------------------------------------------------------------
     def subscriptions(self) -> list[str]:
@@ -189,7 +194,7 @@ class UavActor(Actor):
             self.local = self.sets
             self.wire = H.fill(self.local, self.holes)
             self.fov = EMPTY
-            out.publish(keys.estimate(self.uav), self._estimate(Estimate, self.wire).encode())
+            out.publish(keys.estimate(self.uav), self._estimate(Estimate, self._share()).encode())
             self._waiting_since = time.perf_counter()
             self.phase = "neighbours"
             self.skipped += 1
@@ -199,6 +204,7 @@ class UavActor(Actor):
         """Back from a freeze: what arrived meanwhile is handled now, in order. In lockstep
         it rejoins at the step the scenario brings it back at, which the world waits for."""
         self.paused = False
+        self.bases.in_sync = False  # the fleet went on without this UAV
         back = [s for s in self.back_steps.get(self.uav, ()) if s > self.k]
         if back:
             self.back_at = min(back)
@@ -250,6 +256,8 @@ class UavActor(Actor):
             at = self._available_at(msg)
             if msg.uav not in self.neighbours:
                 self.reject(key, f"UAV {msg.uav} is not a neighbour")
+            elif msg.has_cuts and not self.bases.enabled:
+                self.reject(key, "sets cut from a shared base, in a run whose detector is imperfect")
             elif self.realtime and msg.step < self.k:
                 # It missed its deadline: used later, predicted forward, as a stale one.
                 self.overdue.append((msg, at))
@@ -308,14 +316,21 @@ class UavActor(Actor):
             self.local = E.correct(self.sets, self.fov, boxes, self.free, (self.uav, self.k))
         with self._timed("encode"):
             self.wire = H.fill(self.local, self.holes)
-            payload = self._estimate(Estimate, self.wire).encode()
+            payload = self._estimate(Estimate, self._share()).encode()
         out.publish(keys.estimate(self.uav), payload)
         self._waiting_since = time.perf_counter()
         self.phase = "neighbours"
         self._try_fuse(out)
 
+    def _share(self) -> E.SetEstimate:
+        """The wire sets to send, in full or as cuts (and ``shared``, as fused here)."""
+        send, self.shared = self.bases.outgoing(self.sets, self.wire, self.k)
+        return send
+
     def _estimate(self, cls, sets: E.SetEstimate, **extra):
         p = self.pose
+        if cls is Estimate and self.bases.id is not None:
+            extra["base"] = self.bases.id
         if not sets.plain:
             if cls is Estimate:
                 # Only the estimate carries C_0 .. C_{q-1}: the neighbours fuse them. The
@@ -333,7 +348,7 @@ class UavActor(Actor):
         a count other than this UAV's q), each of its sets stands for every layer, which
         still holds what it claims; without tentative ids, its targets count as confirmed."""
         if self.max_misses == 0 and not self.false_alarms:
-            return E.SetEstimate(msg.targets, msg.undetected)
+            return self.bases.resolve(msg)
         layers = msg.layers if (msg.layers is not None and len(msg.layers.undetected) == self.max_misses) else None
         if self.max_misses > 0 and layers is None:
             layers = Layers((msg.undetected,) * self.max_misses, {j: (z,) * self.max_misses for j, z in msg.targets.items()})
@@ -361,35 +376,50 @@ class UavActor(Actor):
         k = self.k
         received: list[E.SetEstimate] = []
         links: list[Link] = []
+        # Shared bases: this UAV's next estimate may go as cuts only if its fused sets are
+        # those of every neighbour, as far as it can tell: every neighbour expected at this
+        # step delivered on time, from the base this UAV holds, and nothing came late.
+        expected = self.waiting_for & self.live
+        sync = self.bases.enabled
         for j in self.neighbours:
             msg = got.get(j, (None, 0.0))[0]
             if msg is None:
                 links.append(Link(j, "delayed" if any(m.uav == j for m, _ in self.overdue) else "lost"))
+                sync = sync and j not in expected
                 continue
             if not graph.in_range(self.scenario.comms, (self.pose.x, self.pose.y), (msg.x, msg.y)):
                 links.append(Link(j, "out_of_range"))
+                sync = False
                 continue
             d = self.links.decide(j, self.uav, k)
             if d.status != "delivered":
                 links.append(Link(j, d.status))
+                sync = False
             elif d.delay > 0:
                 self.late[k + d.delay].append(msg)
                 links.append(Link(j, "delayed", d.delay))
+                sync = False
             else:
                 received.append(self._sets_of(msg))
                 self._remember(msg)
                 links.append(Link(j, "delivered"))
+                sync = sync and self.bases.holds(msg)
         due = [m for m, at in self.overdue if at <= now]
         self.overdue = [(m, at) for m, at in self.overdue if at > now]
         for msg in sorted(self.late.pop(k, []) + due, key=lambda m: (m.uav, m.step)):
             # Sets of step k - d hold the targets at k - d: predict them to k first.
-            received.append(E.predict(self._sets_of(msg), self.motion, k - msg.step))
+            sets = self._sets_of(msg)
+            sets = E.SetEstimate({j: G.meet([z]) for j, z in sets.targets.items()}, G.meet([sets.undetected]),
+                                 sets.layers, sets.tentative, sets.proven_false)
+            received.append(E.predict(sets, self.motion, k - msg.step))
             self._remember(msg)
             links.append(Link(msg.uav, "delivered", k - msg.step))
+            sync = False
+        self.bases.in_sync = sync
         with self._timed("fuse"):
             # Simplified without the buildings' holes, which then go back exact: the cap
             # counts the vertices the fleet cut, and a simplification never shrinks a wall.
-            fused = E.fuse(self.wire, received) if received else self.wire
+            fused = E.fuse(self.shared, received) if received else self.wire
             fused = E.bound_complexity(fused, self.max_vertices, SIMPLIFY_TOL_M, self.max_target_vertices)
             fused = H.restore(fused, self.holes)
         ctx = PlanContext(self.uav, k, self.pose, fused, tuple(self.known[j] for j in sorted(self.known)), self.scenario, self.sensor)
@@ -426,6 +456,7 @@ class UavActor(Actor):
         if target <= self.k or target >= self.scenario.steps or self.phase in ("done", "halted"):
             return
         log.warning("%s: away at step %d, rejoining at step %d", self.name, self.k, target)
+        self.bases.in_sync = False
         self.sets = E.predict(self.sets, self.motion, target - self.k)
         self.k = target
         self.resyncs += 1

@@ -12,7 +12,6 @@ and drops the message.
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -21,34 +20,15 @@ import shapely
 from shapely.geometry import MultiPolygon
 from shapely.geometry.base import BaseGeometry
 
-from setfleet.protocol import keys, wire
+from setfleet.protocol import keys, schemas, wire
 from setfleet.protocol.errors import ProtocolError
-from setfleet.protocol.detector import DETECTOR_PROPS, TRUTH_DETECTOR_PROPS, FalseAlarm, Layers, detector_from, detector_json, false_alarms_from
+from setfleet.protocol.detector import FalseAlarm, Layers, detector_from, detector_json, false_alarms_from
 from setfleet.protocol.fields import MAX_TARGET_ID, _get, _int, _list, _points  # noqa: F401 - re-exported
 from setfleet.protocol.geojson import MAX_VERTICES, decode_set, encode_set, finite as _num  # noqa: F401 - re-exported
+from setfleet.protocol.schemas import DETECTOR_SCHEMAS, LINK_STATUSES  # noqa: F401 - re-exported
+from setfleet.protocol.wire import Cut
 
 MAX_PAYLOAD_BYTES = 16 * 1024 * 1024
-
-
-_NUM = {"type": "number"}
-_INT = {"type": "integer", "minimum": 0}
-_SET = {
-    "type": "object",
-    "description": "GeoJSON Polygon or MultiPolygon, ground-plane metres",
-    "properties": {"type": {"enum": ["Polygon", "MultiPolygon"]}, "coordinates": {"type": "array"}},
-    "required": ["type", "coordinates"],
-}
-_POINTS = {"type": "array", "items": {"type": "array", "items": _NUM, "minItems": 2, "maxItems": 2}}
-
-
-def _schema(name: str, props: dict, required: list[str]) -> dict:
-    return {
-        "$schema": "https://json-schema.org/draft/2020-12/schema",
-        "title": f"setfleet.{name}",
-        "type": "object",
-        "properties": props,
-        "required": required,
-    }
 
 
 class Message:
@@ -135,13 +115,6 @@ class State(Message):
         )
 
 
-State.SCHEMA = _schema(
-    "State",
-    {"step": _INT, "uav": _INT, "x": _NUM, "y": _NUM, "z": _NUM, "heading": _NUM},
-    ["step", "uav", "x", "y", "z", "heading"],
-)
-
-
 @dataclass(frozen=True)
 class Detection:
     target: int
@@ -194,39 +167,25 @@ class Detections(Message):
         return cls(_int(_get(d, "step", ""), "step"), _int(_get(d, "uav", ""), "uav"), tuple(dets), served, deadline)
 
 
-Detections.SCHEMA = _schema(
-    "Detections",
-    {
-        "step": _INT,
-        "uav": _INT,
-        "detections": {
-            "type": "array",
-            "items": {
-                "type": "object",
-                "properties": {"target": _INT, "box": {"type": "array", "items": _NUM, "minItems": 4, "maxItems": 4}},
-                "required": ["target", "box"],
-            },
-        },
-        "served": {"type": "array", "items": _INT},
-        "deadline": _NUM,
-    },
-    ["step", "uav", "detections"],
-)
-
-
 def _targets_json(targets: dict) -> list:
-    return [{"id": j, "set": encode_set(z)} for j, z in sorted(targets.items())]
+    return [{"id": j, "cut": encode_set(z.region)} if isinstance(z, Cut) else {"id": j, "set": encode_set(z)}
+            for j, z in sorted(targets.items())]
 
 
-def _targets_from(v: Any, strict: bool) -> dict[int, BaseGeometry]:
-    out: dict[int, BaseGeometry] = {}
+def _targets_from(v: Any, strict: bool, cuts: bool) -> dict[int, BaseGeometry | Cut]:
+    out: dict[int, BaseGeometry | Cut] = {}
     for n, item in enumerate(_list(v, "targets")):
         if not isinstance(item, dict):
             raise ProtocolError(f"targets[{n}]: expected an object")
         j = _int(_get(item, "id", ""), f"targets[{n}].id")
         if j in out:
             raise ProtocolError(f"targets[{n}]: id {j} twice")
-        out[j] = decode_set(_get(item, "set", ""), f"targets[{n}].set", strict)
+        if cuts and "cut" in item:
+            if "set" in item:
+                raise ProtocolError(f"targets[{n}]: both set and cut")
+            out[j] = Cut(decode_set(item["cut"], f"targets[{n}].cut", strict))
+        else:
+            out[j] = decode_set(_get(item, "set", ""), f"targets[{n}].set", strict)
     return out
 
 
@@ -241,8 +200,10 @@ class Estimate(Message):
     x: float
     y: float
     heading: float
-    targets: dict[int, BaseGeometry] = field(hash=False)  # j -> Z_j; D is its keys
-    undetected: BaseGeometry = field(hash=False)
+    # j -> Z_j; D is its keys. A set may be a Cut (the sender's base set minus its
+    # region; shared bases, issue 13, protocol/wire.py), never in a Fused.
+    targets: dict[int, BaseGeometry | Cut] = field(hash=False)
+    undetected: BaseGeometry | Cut = field(hash=False)
     plan: tuple[tuple[float, float], ...] = ()  # the sender's planned positions k+1..k+h
     # With sensor.max_misses = q > 0 (issue 12): the sets C_0 .. C_{q-1} of Zbar and of
     # each Z_j, C_m holding every place where a target missed at most m times can be (the
@@ -254,10 +215,17 @@ class Estimate(Message):
     # None (absent on the wire) when no false alarm is expected.
     tentative: dict[int, tuple[int, int]] | None = field(default=None, hash=False)
     proven_false: tuple[int, ...] | None = None
+    # The digest of the base the sender's cuts are taken from (wire.base_digest); sent by
+    # every UAV of a perfect detector, so that a neighbour knows whether it holds it.
+    base: bytes | None = None
 
     @property
     def detected(self) -> list[int]:
         return sorted(self.targets)
+
+    @property
+    def has_cuts(self) -> bool:
+        return isinstance(self.undetected, Cut) or any(isinstance(z, Cut) for z in self.targets.values())
 
     def _base_json(self) -> dict:
         return {
@@ -268,16 +236,20 @@ class Estimate(Message):
             "heading": self.heading,
             "detected": self.detected,
             "targets": _targets_json(self.targets),
-            "undetected": encode_set(self.undetected),
+            **({"undetected_cut": encode_set(self.undetected.region)} if isinstance(self.undetected, Cut)
+               else {"undetected": encode_set(self.undetected)}),
             "plan": [list(p) for p in self.plan],
         }
 
     def to_json(self) -> dict:
-        return detector_json(self, self._base_json())
+        d = detector_json(self, self._base_json())
+        if self.base is not None:
+            d["base"] = self.base.hex()
+        return d
 
     @staticmethod
-    def _base_from(d: dict, strict: bool) -> dict:
-        targets = _targets_from(_get(d, "targets", ""), strict)
+    def _base_from(d: dict, strict: bool, cuts: bool = False) -> dict:
+        targets = _targets_from(_get(d, "targets", ""), strict, cuts)
         detected = [_int(j, "detected") for j in _list(_get(d, "detected", ""), "detected")]
         if sorted(detected) != sorted(targets) or len(set(detected)) != len(detected):
             raise ProtocolError("detected must list exactly the ids in targets")
@@ -290,34 +262,28 @@ class Estimate(Message):
             y=_num(_get(d, "y", ""), "y"),
             heading=_num(_get(d, "heading", ""), "heading"),
             targets=targets,
-            undetected=decode_set(_get(d, "undetected", ""), "undetected", strict),
+            undetected=(Cut(decode_set(d["undetected_cut"], "undetected_cut", strict)) if cuts and "undetected_cut" in d
+                        else decode_set(_get(d, "undetected", ""), "undetected", strict)),
             plan=_points(d.get("plan", []), "plan"),
         )
 
     @classmethod
     def from_json(cls, d: dict, strict: bool = True) -> Estimate:
-        return cls(**cls._base_from(d, strict))
-
-
-_ESTIMATE_PROPS = {
-    "step": _INT,
-    "uav": _INT,
-    "x": _NUM,
-    "y": _NUM,
-    "heading": _NUM,
-    "detected": {"type": "array", "items": _INT},
-    "targets": {
-        "type": "array",
-        "items": {"type": "object", "properties": {"id": _INT, "set": _SET}, "required": ["id", "set"]},
-    },
-    "undetected": _SET,
-    "plan": _POINTS,
-}
-_ESTIMATE_REQUIRED = ["step", "uav", "x", "y", "heading", "detected", "targets", "undetected"]
-# The optional fields of an imperfect detector (issue 12). A log whose scenario has one
-# publishes schemas that describe them (``DETECTOR_SCHEMAS``); the others keep the
-# schemas they always had, which accept them too (no schema forbids other fields).
-Estimate.SCHEMA = _schema("Estimate", _ESTIMATE_PROPS, _ESTIMATE_REQUIRED)
+        out = cls._base_from(d, strict, cuts=True)
+        if "undetected_cut" in d and "undetected" in d:
+            raise ProtocolError("both undetected and undetected_cut")
+        base = d.get("base")
+        if base is not None:
+            if not isinstance(base, str) or len(base) != 2 * wire.BASE_DIGEST_BYTES:
+                raise ProtocolError(f"base: {2 * wire.BASE_DIGEST_BYTES} hex digits")
+            try:
+                out["base"] = bytes.fromhex(base)
+            except ValueError:
+                raise ProtocolError("base: not hex") from None
+        msg = cls(**out)
+        if msg.has_cuts and (base is None or msg.layers is not None):
+            raise ProtocolError("cuts need a base, and come without layers")
+        return msg
 
 
 @dataclass(frozen=True)
@@ -327,9 +293,6 @@ class Link:
     sender: int
     status: str  # one of LINK_STATUSES
     age: int = 0  # steps between the estimate's step and the step it was fused at
-
-
-LINK_STATUSES = ("delivered", "dropped", "partitioned", "delayed", "out_of_range", "lost")
 
 
 @dataclass(frozen=True)
@@ -362,24 +325,6 @@ class Fused(Estimate):
             fov=decode_set(_get(d, "fov", ""), "fov", strict),
             links=tuple(links),
         )
-
-
-Fused.SCHEMA = _schema(
-    "Fused",
-    {
-        **_ESTIMATE_PROPS,
-        "phi": _NUM,
-        "fov": _SET,
-        "links": {
-            "type": "array",
-            "items": {
-                "type": "object",
-                "properties": {"from": _INT, "status": {"enum": list(LINK_STATUSES)}, "age": _INT},
-            },
-        },
-    },
-    _ESTIMATE_REQUIRED + ["phi", "fov", "plan"],
-)
 
 
 @dataclass(frozen=True)
@@ -437,38 +382,8 @@ class Truth(Message):
                    tuple(misses) if misses else None, phantoms)
 
 
-Truth.SCHEMA = _schema(
-    "Truth",
-    {
-        "step": _INT,
-        "time_s": _NUM,
-        "targets": {"type": "array", "items": {"type": "object", "properties": {"id": _INT, "x": _NUM, "y": _NUM}}},
-        "uavs": {
-            "type": "array",
-            "items": {
-                "type": "object",
-                "properties": {"id": _INT, "x": _NUM, "y": _NUM, "z": _NUM, "heading": _NUM},
-            },
-        },
-    },
-    ["step", "time_s", "targets", "uavs"],
-)
-
-
-def _with(schema: dict, props: dict) -> dict:
-    out = copy.deepcopy(schema)
-    out["properties"].update(copy.deepcopy(props))
-    return out
-
-
-_TRUTH_DETECTOR = _with(Truth.SCHEMA, TRUTH_DETECTOR_PROPS)
-# misses: on every target, with an imperfect detector.
-_TRUTH_DETECTOR["properties"]["targets"]["items"]["properties"]["misses"] = _INT
-DETECTOR_SCHEMAS: dict[str, dict] = {
-    "Estimate": _with(Estimate.SCHEMA, DETECTOR_PROPS),
-    "Fused": _with(Fused.SCHEMA, DETECTOR_PROPS),
-    "Truth": _TRUTH_DETECTOR,
-}
+State.SCHEMA, Detections.SCHEMA, Estimate.SCHEMA = schemas.STATE, schemas.DETECTIONS, schemas.ESTIMATE
+Fused.SCHEMA, Truth.SCHEMA = schemas.FUSED, schemas.TRUTH
 
 
 def schema_of(t: type[Message], detector: bool = False) -> dict:

@@ -9,7 +9,8 @@ the envelope, and any GIS library (GEOS, GDAL, PostGIS) the sets. As a .proto fi
     syntax = "proto2";
     package setfleet;
     message Point { required double x = 1; required double y = 2; }
-    message Target { required uint32 id = 1; required bytes set_wkb = 2; }       // Z_j
+    message Target { required uint32 id = 1; optional bytes set_wkb = 2;         // Z_j, or
+                     optional bytes cut_wkb = 3; }                               // base Z_j minus this
     message TargetLayers { required uint32 id = 1; repeated bytes sets_wkb = 2; } // C_0..C_{q-1} of Z_j
     message Layers { repeated bytes undetected_wkb = 1; repeated TargetLayers targets = 2; }
     message Tentative { required uint32 id = 1; required uint32 uav = 2; required uint32 step = 3; }
@@ -22,22 +23,38 @@ the envelope, and any GIS library (GEOS, GDAL, PostGIS) the sets. As a .proto fi
       required double y = 4;
       required double heading = 5;
       repeated Target targets = 6;           // D is their ids
-      required bytes undetected_wkb = 7;     // Zbar
+      optional bytes undetected_wkb = 7;     // Zbar, or
+      optional bytes undetected_cut_wkb = 12; // base Zbar minus this
       repeated Point plan = 8;               // the sender's planned positions k+1..k+h
       optional Layers layers = 9;            // with sensor.max_misses > 0
       optional TentativeList tentative = 10; // with sensor.false_alarm_rate > 0
       optional IdList refuted = 11;          // with sensor.false_alarm_rate > 0
+      optional bytes base = 13;              // digest of the sender's base (shared bases)
     }
 
 The fields are those of the JSON estimate (``detected`` is the ids of ``targets``),
 and every check of the JSON decoder is made here: required fields, integers in range,
 finite numbers, an id once, layers and tentative ids that match the targets, valid
 polygons (:func:`setfleet.protocol.wkb.decode_sets`).
+
+**Shared bases** (issue 13; docs/architecture.md sections 4 and 8). Zbar, and each Z_j,
+is sent either in full (``undetected_wkb``, ``set_wkb``: exactly one of the two forms
+per set) or as a cut (``undetected_cut_wkb``, ``cut_wkb``): the set is then the same set
+of the sender's *base* minus the cut. The base is the sender's predicted sets k|k-1
+without the free space's holes, the sets it corrected into this estimate; ``base`` is
+their digest (:func:`base_digest`). A receiver whose own base has that digest holds it
+bit for bit and takes the set as base minus cut; one that does not cannot rebuild the
+set, and uses its own base in its place, which holds every target as well (so a cut is
+never wrong to send, only useless to such a receiver). What a cut claims can be checked
+without the base: no target lies inside it. Estimates with layers never carry cuts.
 """
 
 from __future__ import annotations
 
+import hashlib
 import math
+import struct
+from dataclasses import dataclass
 
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from google.protobuf.message import DecodeError, EncodeError
@@ -47,6 +64,29 @@ from setfleet.protocol.errors import ProtocolError
 from setfleet.protocol.fields import _int
 from setfleet.protocol.geojson import finite as _num
 from setfleet.protocol.wkb import decode_sets, encode_sets
+from shapely.geometry.base import BaseGeometry
+
+BASE_DIGEST_BYTES = 16
+
+
+@dataclass(frozen=True, eq=False)
+class Cut:
+    """A set of an estimate sent as a cut: the sender's base set minus ``region``."""
+
+    region: BaseGeometry
+
+
+def base_digest(undetected: BaseGeometry, targets: dict[int, BaseGeometry]) -> bytes:
+    """The digest that names a base: BLAKE2b (16 bytes) of its sets' WKB, Zbar first and
+    then each Z_j by id, each preceded by its id (Zbar: 2^32 - 1) and its length, as
+    little-endian uint32 and uint64. Equal digests, equal bases, bit for bit."""
+    ids = sorted(targets)
+    wkb = encode_sets([undetected] + [targets[j] for j in ids])
+    h = hashlib.blake2b(digest_size=BASE_DIGEST_BYTES)
+    for j, w in zip([0xFFFFFFFF] + ids, wkb):
+        h.update(struct.pack("<IQ", j, len(w)))
+        h.update(w)
+    return h.digest()
 
 PACKAGE = "setfleet"
 FILE_NAME = "setfleet/estimate.proto"
@@ -60,7 +100,7 @@ _U32, _DBL, _BYTES, _MSG = _F.TYPE_UINT32, _F.TYPE_DOUBLE, _F.TYPE_BYTES, _F.TYP
 # (message, [(field, number, label, type, message type or None)]), in the order of the docstring.
 _MESSAGES = [
     ("Point", [("x", 1, _REQ, _DBL, None), ("y", 2, _REQ, _DBL, None)]),
-    ("Target", [("id", 1, _REQ, _U32, None), ("set_wkb", 2, _REQ, _BYTES, None)]),
+    ("Target", [("id", 1, _REQ, _U32, None), ("set_wkb", 2, _OPT, _BYTES, None), ("cut_wkb", 3, _OPT, _BYTES, None)]),
     ("TargetLayers", [("id", 1, _REQ, _U32, None), ("sets_wkb", 2, _REP, _BYTES, None)]),
     ("Layers", [("undetected_wkb", 1, _REP, _BYTES, None), ("targets", 2, _REP, _MSG, "TargetLayers")]),
     ("Tentative", [("id", 1, _REQ, _U32, None), ("uav", 2, _REQ, _U32, None), ("step", 3, _REQ, _U32, None)]),
@@ -69,9 +109,10 @@ _MESSAGES = [
     ("Estimate", [
         ("step", 1, _REQ, _U32, None), ("uav", 2, _REQ, _U32, None),
         ("x", 3, _REQ, _DBL, None), ("y", 4, _REQ, _DBL, None), ("heading", 5, _REQ, _DBL, None),
-        ("targets", 6, _REP, _MSG, "Target"), ("undetected_wkb", 7, _REQ, _BYTES, None),
+        ("targets", 6, _REP, _MSG, "Target"), ("undetected_wkb", 7, _OPT, _BYTES, None),
         ("plan", 8, _REP, _MSG, "Point"), ("layers", 9, _OPT, _MSG, "Layers"),
         ("tentative", 10, _OPT, _MSG, "TentativeList"), ("refuted", 11, _OPT, _MSG, "IdList"),
+        ("undetected_cut_wkb", 12, _OPT, _BYTES, None), ("base", 13, _OPT, _BYTES, None),
     ]),
 ]
 
@@ -104,14 +145,26 @@ def pack(msg) -> bytes:
     if not all(math.isfinite(v) for v in (msg.x, msg.y, msg.heading, *(c for p in msg.plan for c in p))):
         raise ProtocolError("an Estimate with a number that is not finite")
     targets = sorted(msg.targets.items())
-    sets = [msg.undetected] + [z for _, z in targets]
+    sets = [_region(msg.undetected)] + [_region(z) for _, z in targets]
+    base = getattr(msg, "base", None)
+    if msg.has_cuts and (base is None or msg.layers is not None):
+        raise ProtocolError("an estimate with cuts needs a base, and no layers")
     if msg.layers is not None:
         lt = sorted(msg.layers.targets.items())
         sets += list(msg.layers.undetected) + [g for _, ls in lt for g in ls]
     wkb = encode_sets(sets)
-    p = PB["Estimate"](step=msg.step, uav=msg.uav, x=msg.x, y=msg.y, heading=msg.heading, undetected_wkb=wkb[0])
-    for (j, _), b in zip(targets, wkb[1:]):
-        p.targets.add(id=j, set_wkb=b)
+    p = PB["Estimate"](step=msg.step, uav=msg.uav, x=msg.x, y=msg.y, heading=msg.heading)
+    if isinstance(msg.undetected, Cut):
+        p.undetected_cut_wkb = wkb[0]
+    else:
+        p.undetected_wkb = wkb[0]
+    if base is not None:
+        p.base = base
+    for (j, z), b in zip(targets, wkb[1:]):
+        if isinstance(z, Cut):
+            p.targets.add(id=j, cut_wkb=b)
+        else:
+            p.targets.add(id=j, set_wkb=b)
     for x, y in msg.plan:
         p.plan.add(x=x, y=y)
     n = 1 + len(targets)
@@ -135,6 +188,10 @@ def pack(msg) -> bytes:
         raise ProtocolError(f"an estimate that cannot be encoded: {exc}") from None
 
 
+def _region(g):
+    return g.region if isinstance(g, Cut) else g
+
+
 def unpack(payload: bytes) -> dict:
     """The fields of an estimate (the keyword arguments of ``Estimate``), every one checked."""
     try:
@@ -146,9 +203,20 @@ def unpack(payload: bytes) -> dict:
     ids = [_int(t.id, f"targets[{n}].id") for n, t in enumerate(p.targets)]
     if len(set(ids)) != len(ids):
         raise ProtocolError("targets: an id twice")
+    for n, t in enumerate(p.targets):
+        if t.HasField("set_wkb") == t.HasField("cut_wkb"):
+            raise ProtocolError(f"targets[{n}]: exactly one of set_wkb and cut_wkb")
+    if p.HasField("undetected_wkb") == p.HasField("undetected_cut_wkb"):
+        raise ProtocolError("exactly one of undetected_wkb and undetected_cut_wkb")
+    cut = {t.id for t in p.targets if t.HasField("cut_wkb")}
+    zbar_cut = p.HasField("undetected_cut_wkb")
+    if p.HasField("base") and len(p.base) != BASE_DIGEST_BYTES:
+        raise ProtocolError(f"base: a digest of {BASE_DIGEST_BYTES} bytes, got {len(p.base)}")
+    if (cut or zbar_cut) and (not p.HasField("base") or p.HasField("layers")):
+        raise ProtocolError("cuts need a base, and come without layers")
     # In the order the JSON decoder reads them (targets, layers, undetected): sets are
     # looked up in and added to the cache of valid sets in that order (wkb._content_keys).
-    blobs = [t.set_wkb for t in p.targets]
+    blobs = [t.cut_wkb if t.id in cut else t.set_wkb for t in p.targets]
     layers = None
     if p.HasField("layers"):
         lu = list(p.layers.undetected_wkb)
@@ -161,8 +229,8 @@ def unpack(payload: bytes) -> dict:
             if len(t.sets_wkb) != len(lu):
                 raise ProtocolError(f"layers.targets: {len(t.sets_wkb)} sets for id {t.id}, but {len(lu)} for undetected")
         blobs += lu + [b for t in p.layers.targets for b in t.sets_wkb]
-    sets = decode_sets(blobs + [p.undetected_wkb], "estimate")
-    targets = dict(zip(ids, sets[:len(ids)]))
+    sets = decode_sets(blobs + [p.undetected_cut_wkb if zbar_cut else p.undetected_wkb], "estimate")
+    targets = {j: Cut(z) if j in cut else z for j, z in zip(ids, sets[:len(ids)])}
     if p.HasField("layers"):
         n, q = len(ids), len(p.layers.undetected_wkb)
         und = tuple(sets[n:n + q])
@@ -192,9 +260,10 @@ def unpack(payload: bytes) -> dict:
         y=_num(p.y, "y"),
         heading=_num(p.heading, "heading"),
         targets=targets,
-        undetected=sets[-1],
+        undetected=Cut(sets[-1]) if zbar_cut else sets[-1],
         plan=tuple((_num(pt.x, "plan"), _num(pt.y, "plan")) for pt in p.plan),
         layers=layers,
         tentative=tentative,
         proven_false=proven,
+        base=p.base if p.HasField("base") else None,
     )

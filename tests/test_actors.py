@@ -10,12 +10,14 @@ from __future__ import annotations
 import math
 
 import pytest
+from shapely.geometry import box
 
 from setfleet.agents.node import UavActor
 from setfleet.protocol import keys
 from setfleet.protocol.bus import Actor, InMemoryBus
 from setfleet.protocol.messages import Detections, Estimate, Fused, State, Truth, decode_for_key
 from setfleet.protocol.scenario import load_scenario, with_overrides
+from setfleet.protocol.wire import Cut
 from setfleet.world.node import AWAY_S, WorldActor
 
 
@@ -370,3 +372,16 @@ def test_a_uav_refuses_an_estimate_from_outside_its_neighbourhood():
     est2 = fbox.sent[0][1]
     u.on_message(keys.estimate(2), est2.encode(), out)
     assert sum(u.rejected.values()) == 1
+
+
+def test_a_uav_of_an_imperfect_detector_refuses_sets_cut_from_a_shared_base():
+    # Cuts come only with a perfect detector (agents/shared.py): a UAV that keeps layers
+    # has no base to take them from, and counts such an estimate as bad input.
+    sc = scenario(**{"sensor.max_misses": 1, "sensor.detection_probability": 0.9})
+    u, out = UavActor(sc, 0), Box()
+    u.start(out)
+    u.on_message(keys.detections(0), detections_for(sc, 0), out)
+    out.take()
+    forged = Estimate(0, 1, 0.0, 0.0, 0.0, {}, Cut(box(0, 0, 1, 1)), base=bytes(16))
+    u.on_message(keys.estimate(1), forged.encode(), out)
+    assert sum(u.rejected.values()) == 1 and out.take() == []

@@ -144,5 +144,6 @@ def test_an_outsider_copying_a_uav_is_refused(tmp_path):
     s = json.loads((out / "summary.json").read_text())
     assert s["unauthenticated"] >= sent > 0 or s["unauthenticated"] > 0
     assert differences(out / "log.mcap", clean / "log.mcap") == []
-    assert all(m.json()["undetected"]["coordinates"] != forged["undetected"]["coordinates"]
+    # Zbar in full, or as the cut of a shared base (issue 13): never the forged set.
+    assert all(m.json().get("undetected", m.json().get("undetected_cut"))["coordinates"] != forged["undetected"]["coordinates"]
                for m in iter_messages(out / "log.mcap") if m.kind == "estimate")

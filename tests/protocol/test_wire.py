@@ -6,19 +6,22 @@ Round trips are exact (the same doubles, rings and types); every malformed paylo
 
 from __future__ import annotations
 
+import dataclasses
 import struct
 
+import jsonschema
 import orjson
 
 import numpy as np
 import pytest
 import shapely
+import shapely.affinity
 from hypothesis import HealthCheck, given, settings, strategies as st
 from shapely.geometry import LineString, MultiPolygon, Point, Polygon, box
 
 from setfleet.protocol import keys, wire
 from setfleet.protocol.detector import Layers
-from setfleet.protocol.messages import Estimate, ProtocolError, decode_for_key
+from setfleet.protocol.messages import Estimate, Fused, ProtocolError, decode_for_key
 from setfleet.protocol.wkb import EMPTY_WKB, decode_sets, encode_sets
 
 HOLED = box(0, 0, 10, 10).difference(box(2, 2, 4, 4))
@@ -302,3 +305,83 @@ def test_a_set_that_recurs_is_parsed_once_and_one_that_left_the_cache_is_parsed_
     _VALID._sets.clear()  # gone from the cache (as an eviction would): parsed anew, the same set
     third = Estimate.decode(msg.encode())
     assert calls == [3, 3] and third.undetected is not first.undetected and third.undetected.equals(g)
+
+
+# --- shared bases: sets sent as cuts of the sender's base (issue 13) ---------------------
+
+BASE = bytes(range(16))
+
+
+def cut_estimate(**kw) -> Estimate:
+    return estimate(targets={2: HOLED, 0: wire.Cut(box(0, 0, 1, 1))}, undetected=wire.Cut(MultiPolygon()), base=BASE, **kw)
+
+
+def test_cuts_and_the_base_travel_exactly_and_in_json():
+    msg = cut_estimate()
+    payload = msg.encode()
+    back = Estimate.decode(payload)
+    assert back.base == BASE and back.encode() == payload
+    assert isinstance(back.undetected, wire.Cut) and back.undetected.region.is_empty
+    assert isinstance(back.targets[0], wire.Cut) and shapely.equals_exact(back.targets[0].region, box(0, 0, 1, 1), 0)
+    assert not isinstance(back.targets[2], wire.Cut) and back.detected == [0, 2]
+    d = msg.to_json()
+    assert d["base"] == BASE.hex() and "undetected" not in d and d["undetected_cut"]["type"] == "MultiPolygon"
+    assert [sorted(t) for t in d["targets"]] == [["cut", "id"], ["id", "set"]]
+    jsonschema.validate(d, Estimate.SCHEMA)
+    assert Estimate.from_json(d).encode() == payload
+    with pytest.raises(jsonschema.ValidationError):  # a Zbar both ways
+        jsonschema.validate({**d, "undetected": d["undetected_cut"]}, Estimate.SCHEMA)
+    # A sender of a perfect detector names its base even when it sends every set in full.
+    full = estimate(base=BASE)
+    assert Estimate.decode(full.encode()).base == BASE and Estimate.decode(estimate().encode()).base is None
+
+
+def test_the_base_digest_names_the_content():
+    a = wire.base_digest(MULTI, {2: HOLED, 0: MULTI})
+    assert len(a) == wire.BASE_DIGEST_BYTES
+    assert a == wire.base_digest(shapely.from_wkb(shapely.to_wkb(MULTI)), {0: MULTI, 2: HOLED})
+    assert a != wire.base_digest(MULTI, {2: MULTI, 0: HOLED})  # the same sets under other ids
+    assert a != wire.base_digest(MULTI, {0: MULTI})
+    moved = shapely.affinity.translate(HOLED, 1e-12, 0.0)
+    assert a != wire.base_digest(MULTI, {2: moved, 0: MULTI})
+
+
+def test_malformed_cuts_are_refused():
+    p = PB["Estimate"].FromString(cut_estimate().encode())
+    q = PB["Estimate"]()
+    q.CopyFrom(p)
+    q.targets[1].cut_wkb = EMPTY_WKB  # target 2 with a set and a cut
+    refused(q.SerializeToString(), "exactly one of set_wkb and cut_wkb")
+    q.CopyFrom(p)
+    q.targets[0].ClearField("cut_wkb")  # target 0 with neither
+    refused(q.SerializePartialToString(), "exactly one")
+    q.CopyFrom(p)
+    q.undetected_wkb = EMPTY_WKB  # Zbar both ways
+    refused(q.SerializeToString(), "exactly one of undetected_wkb and undetected_cut_wkb")
+    q.CopyFrom(p)
+    q.ClearField("base")
+    refused(q.SerializeToString(), "cuts need a base")
+    q.CopyFrom(p)
+    q.base = b"\x00" * 15
+    refused(q.SerializeToString(), "16 bytes")
+    q.CopyFrom(p)
+    q.targets[0].cut_wkb = wkb_polygon(SQUARE, header=b"\x01\x02\x00\x00\x00")  # a line as a cut
+    refused(q.SerializeToString())
+    with pytest.raises(ProtocolError, match="no layers"):
+        dataclasses.replace(detector_estimate(), undetected=wire.Cut(MULTI), base=BASE).encode()
+    with pytest.raises(ProtocolError, match="base"):
+        estimate(undetected=wire.Cut(MULTI)).encode()
+
+
+def test_json_cuts_are_checked_and_a_fused_has_none():
+    d = cut_estimate().to_json()
+    for bad in ({**d, "base": "zz" * 16}, {**d, "base": "00"}, {k: v for k, v in d.items() if k != "base"},
+                {**d, "undetected": d["undetected_cut"]},
+                {**d, "targets": [{"id": 0, "cut": d["undetected_cut"], "set": d["undetected_cut"]}], "detected": [0]}):
+        with pytest.raises(ProtocolError):
+            Estimate.from_json(bad)
+    f = Fused(3, 1, 0.0, 0.0, 0.0, {}, MULTI, phi=MULTI.area, fov=box(0, 0, 1, 1)).to_json()
+    f["targets"] = [{"id": 0, "cut": f["undetected"]}]
+    f["detected"] = [0]
+    with pytest.raises(ProtocolError):
+        Fused.from_json(f)

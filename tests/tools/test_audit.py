@@ -12,6 +12,7 @@ from shapely.geometry import MultiPolygon, box
 from setfleet.agents import estimator as E
 from setfleet.protocol import keys
 from setfleet.protocol.messages import Estimate, Fused, Truth
+from setfleet.protocol.wire import Cut
 from setfleet.tools.runlog.audit import audit
 from setfleet.tools.runtime.inprocess import run_inprocess
 from setfleet.tools.runlog.mcaplog import LogWriter
@@ -245,3 +246,28 @@ def test_a_log_whose_estimates_are_json_audits_and_replays_the_same(small, tmp_p
     ra, rb = list(read_log(res.log_path).messages()), list(read_log(old).messages())
     assert [(k, type(m), m.step) for k, m in ra] == [(k, type(m), m.step) for k, m in rb]
     assert all(x.to_json() == y.to_json() for (_, x), (_, y) in zip(ra, rb))
+
+
+def test_a_cut_claims_no_target_inside_it(small, tmp_path):
+    # Shared bases (issue 13): an estimate's Zbar sent as the cut of its sender's base
+    # claims that no target is inside the cut; the audit checks that, without the base.
+    sc = one_uav(small)
+    for name, cut, bad in (("ok", box(150, 150, 200, 200), False), ("bad", box(140, 50, 160, 70), True)):
+        path = tmp_path / f"{name}.mcap"
+        zbar = box(0, 0, 200, 200).difference(box(0, 0, 50, 50))
+        targets = {0: box(25, 35, 35, 45)}
+        with open(path, "wb") as f:
+            w = LogWriter(f, "handmade", sc.to_toml())
+            w.set_period(sc.period_s)
+            truth = Truth(0, 0.0, tuple((j, x, y) for j, (x, y) in enumerate(sc.targets.positions)), ((0, 20.0, 20.0, 60.0, 0.8),))
+            w.write(keys.WORLD_TRUTH, 0, truth.encode())
+            w.write(keys.estimate(0), 0, Estimate(0, 0, 20.0, 20.0, 0.8, targets, Cut(cut), base=bytes(16)).encode())
+            fu = Fused(0, 0, 20.0, 20.0, 0.8, targets, zbar, phi=E.phi(E.SetEstimate(targets, zbar), sc.planner.alpha),
+                       fov=box(0, 0, 10, 10))
+            w.write(keys.fused(0), 0, fu.encode())
+            w.finish()
+        rep = audit(path)
+        assert rep.ok is not bad, rep.text()
+        assert [(v.kind, v.target) for v in rep.violations] == ([("estimate cut", 1)] if bad else [])
+        if bad:  # target 1 at (150, 60): 10 m inside the cut's edge
+            assert rep.violations[0].distance_m == pytest.approx(10.0)

@@ -3,7 +3,9 @@
 For every UAV's estimate and fused sets at every step, every true target must lie in
 its set (Z_j when detected, Zbar otherwise). Phi_k is recomputed from the sets and
 compared with what each UAV published; the first step at which every target is in some
-UAV's D is found. Nothing from the run but the log is used.
+UAV's D is found. Nothing from the run but the log is used. A set of an estimate sent
+as a cut of the sender's base (shared bases, issue 13) claims that no target lies inside
+the cut, and that is what is checked for it.
 
 With an imperfect detector (issue 12) the guarantee is "every target missed at most
 ``sensor.max_misses`` times is in every set that claims it": containment is checked
@@ -32,6 +34,7 @@ import shapely
 from mcap.exceptions import McapError
 
 from setfleet.protocol.messages import Detections, Estimate, Fused, ProtocolError, Truth, decode_for_key
+from setfleet.protocol.wire import Cut
 from setfleet.tools.runlog.mcaplog import REJECTIONS_METADATA, SCENARIO_METADATA, iter_messages, read_metadata
 from setfleet.protocol.scenario import ScenarioError, parse_scenario
 
@@ -42,7 +45,7 @@ PHI_REL_TOL = 1e-6
 class Violation:
     step: int
     uav: int
-    kind: str  # estimate | fused, with " C_l" when the set is the layer C_l (l < q) of an imperfect detector
+    kind: str  # estimate | fused, with " C_l" when the set is the layer C_l (l < q) of an imperfect detector, " cut" for a cut (shared bases)
     target: int
     distance_m: float  # from the truth to the set it should be in
 
@@ -243,7 +246,12 @@ def _audit_step(rep: AuditReport, k: int, msgs: list) -> None:
                 continue
             s = m.targets.get(j, m.undetected)
             rep.checks += 1
-            if not s.covers(p):
+            if isinstance(s, Cut):
+                # Sent as the sender's base minus this region: what it claims is that no
+                # target is inside it (the base is the prediction of its fused sets, checked).
+                if s.region.contains(p):
+                    rep.violations.append(Violation(k, m.uav, f"{kind} cut", j, float(s.region.boundary.distance(p))))
+            elif not s.covers(p):
                 rep.violations.append(Violation(k, m.uav, kind, j, float(s.distance(p)) if not s.is_empty else math.inf))
             if m.layers is not None and misses is not None:
                 # C_l holds every target missed at most l times: so this one, in C_l
