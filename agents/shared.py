@@ -16,8 +16,11 @@ receiver's own base (the prediction of its own sound fused sets). So base minus 
 union of the regions holds it, whoever sent them and whatever the boxes; where the
 digests match, the base is the sender's, bit for bit, and base minus a region is the
 sender's set. A receiver that does not hold the base (it lost a message, rejoined, or
-has other neighbours) takes its own base set in place of each cut: that holds every
-target too, and only the neighbour's camera of this step is lost to it.
+has other neighbours) cannot rebuild the set, and takes in its place a set that holds
+every target the sender's set claims: for a Z_j, its own base Z_j, or its own base Zbar
+if it has not detected j (j is then undetected for it too); for a Zbar, which claims
+every target the sender has not detected, some of which the receiver may have, the
+whole free space. Only the neighbour's camera of this step is lost to it.
 
 When to send cuts. Only when this UAV's fused sets are, as far as it can tell, those of
 every neighbour: at the last fusion every neighbour expected delivered on time, from the
@@ -44,6 +47,7 @@ class SharedBases:
     def __init__(self, free, enabled: bool):
         self.enabled = enabled
         self.holes = H.Holes(free)  # its own memo: the wire's keeps its pairs
+        self.everywhere = self.holes.fill(free)  # as the wire's sets are: without the buildings
         self.base: E.SetEstimate | None = None
         self.id: bytes | None = None  # the base's digest, named in every estimate
         self.in_sync = True  # at step 0 every UAV starts from the same sets
@@ -83,7 +87,7 @@ class SharedBases:
 
     def resolve(self, msg: Estimate) -> E.SetEstimate:
         """A neighbour's sets, its cuts as Based sets of this UAV's base if it holds the
-        base they name, else as this UAV's own base sets (see the module)."""
+        base they name, else as sets that hold what they claim (see the module)."""
         cut = [j for j, z in msg.targets.items() if isinstance(z, Cut)]
         if isinstance(msg.undetected, Cut):
             cut.append(None)
@@ -96,7 +100,10 @@ class SharedBases:
         def take(j: int | None, z):
             if not isinstance(z, Cut):
                 return z
-            own = b.undetected if j is None or j not in b.targets else b.targets[j]
-            return G.Based(own, z.region) if held else own
+            if held:
+                return G.Based(b.undetected if j is None else b.targets[j], z.region)
+            if j is None:
+                return self.everywhere
+            return b.targets.get(j, b.undetected)
 
         return E.SetEstimate({j: take(j, z) for j, z in msg.targets.items()}, take(None, msg.undetected))

@@ -26,6 +26,7 @@ from setfleet.protocol.scenario.load import load_scenario, with_overrides
 from setfleet.protocol.wire import Cut
 from setfleet.tools.runlog.audit import audit
 from setfleet.tools.runlog.mcaplog import iter_messages
+from setfleet.tools.bench.speed import fleet_scenario
 from setfleet.tools.runtime.inprocess import run_inprocess
 
 
@@ -169,3 +170,26 @@ def test_lost_messages_send_the_fleet_back_to_full_sets_and_keep_it_sound(tmp_pa
         if any(l.status != "delivered" for l in f.links) and (u, k + 1) in by:
             e = by[(u, k + 1)]
             assert not any(isinstance(z, Cut) for z in (e.undetected, *e.targets.values()))
+
+
+def test_cuts_nobody_can_rebuild_lose_nothing(tmp_path, monkeypatch):
+    # A ring of 24: every UAV starts from the same sets, so after step 0 each believes its
+    # neighbours hold its base and sends cuts; but each fused other sets at step 0, so
+    # none can rebuild them. A Zbar cut taken as the receiver's own Zbar would drop the
+    # targets the receiver has detected and the sender has not: the audit caught that.
+    sc = fleet_scenario(24, steps=4, planner="lawnmower", graph="ring")
+    actors = []
+    real = N.UavActor.__init__
+
+    def keep(self, *a, **kw):
+        real(self, *a, **kw)
+        actors.append(self)
+
+    monkeypatch.setattr(N.UavActor, "__init__", keep)
+    res = run_inprocess(sc, tmp_path)
+    rep = audit(res.log_path)
+    assert rep.ok and rep.violations == [], rep.text()
+    counts = Counter()
+    for a in actors:
+        counts.update(a.bases.counts)
+    assert counts["unresolved"] > 0 and counts["used"] == 0
