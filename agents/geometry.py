@@ -453,6 +453,18 @@ def meet(sets: list[BaseGeometry | Based]) -> BaseGeometry:
     return intersect_all(full[0], full[1:])
 
 
+def union(sets: list[BaseGeometry]) -> BaseGeometry:
+    """The union of ``sets`` (their areas); where GEOS fails, the union of slightly
+    dilated copies, else the box around them all: either holds it."""
+    out = _geos("union", shapely.union_all, sets)
+    if out is None:
+        out = _geos("union again", shapely.union_all, [dilate_box(g, EPS_M) for g in sets])
+    if out is None:
+        b = np.array([g.bounds for g in sets if not g.is_empty]).reshape(-1, 4)
+        out = shapely.box(b[:, 0].min(), b[:, 1].min(), b[:, 2].max(), b[:, 3].max()) if len(b) else EMPTY
+    return out
+
+
 def subtract(a: BaseGeometry, b: BaseGeometry) -> BaseGeometry:
     if a.is_empty or b.is_empty or _apart(a, b):
         return a

@@ -19,12 +19,15 @@ sender's set. A receiver that does not hold the base (it lost a message, rejoine
 has other neighbours) cannot rebuild the set, and takes in its place a set that holds
 every target the sender's set claims: for a Z_j, its own base Z_j, or its own base Zbar
 if it has not detected j (j is then undetected for it too); for a Zbar, which claims
-every target the sender has not detected, some of which the receiver may have, the
-whole free space. Only the neighbour's camera of this step is lost to it.
+every target the sender has not detected, its own base Zbar joined with its own base
+Z_j of each target it has detected and the sender has not (its Zbar alone would lack
+those). Only the neighbour's camera of this step is lost to it.
 
-When to send cuts. Only when this UAV's fused sets are, as far as it can tell, those of
-every neighbour: at the last fusion every neighbour expected delivered on time, from the
-base this UAV held, and nothing came late. Otherwise, and every ``KEY_FRAME_STEPS``
+When to send cuts. Only where a UAV and its neighbours hear the same UAVs (a complete
+graph without a range: :func:`setfleet.protocol.graph.fuses_as_its_neighbours`), and
+only when its fused sets are, as far as it can tell, those of every neighbour: at the
+last fusion every neighbour expected delivered on time, from the base this UAV held, and
+nothing came late. Otherwise, and every ``KEY_FRAME_STEPS``
 steps whatever the sync, every set goes in full, so a receiver that lost track always
 gets back: the fleet's fusion of full sets is the same on every UAV again. Only the
 perfect detector's estimates (no layers) take cuts.
@@ -47,7 +50,6 @@ class SharedBases:
     def __init__(self, free, enabled: bool):
         self.enabled = enabled
         self.holes = H.Holes(free)  # its own memo: the wire's keeps its pairs
-        self.everywhere = self.holes.fill(free)  # as the wire's sets are: without the buildings
         self.base: E.SetEstimate | None = None
         self.id: bytes | None = None  # the base's digest, named in every estimate
         self.in_sync = True  # at step 0 every UAV starts from the same sets
@@ -102,8 +104,9 @@ class SharedBases:
                 return z
             if held:
                 return G.Based(b.undetected if j is None else b.targets[j], z.region)
-            if j is None:
-                return self.everywhere
-            return b.targets.get(j, b.undetected)
+            if j is not None:
+                return b.targets.get(j, b.undetected)
+            also = [z for t, z in sorted(b.targets.items()) if t not in msg.targets]
+            return G.union([b.undetected, *also]) if also else b.undetected
 
         return E.SetEstimate({j: take(j, z) for j, z in msg.targets.items()}, take(None, msg.undetected))

@@ -38,5 +38,20 @@ def neighbours(comms: Comms, count: int, uav: int) -> list[int]:
     return sorted(j for e in edges(comms, count) if uav in e for j in e if j != uav)
 
 
+def fuses_as_its_neighbours(comms: Comms, count: int, uav: int) -> bool:
+    """Whether ``uav`` and each of its neighbours hear exactly the same UAVs (it and they),
+    so that with every estimate delivered they all fuse the same estimates: a complete
+    graph, or a clique that no other UAV touches, and no range to break it up."""
+    if comms.range_m > 0:
+        return False
+    es = edges(comms, count)
+
+    def closed(i: int) -> set[int]:
+        return {i} | {j for e in es if i in e for j in e}
+
+    mine = closed(uav)
+    return len(mine) > 1 and all(closed(j) == mine for j in mine)
+
+
 def in_range(comms: Comms, a: tuple[float, float], b: tuple[float, float]) -> bool:
     return comms.range_m <= 0 or math.dist(a, b) <= comms.range_m

@@ -19,10 +19,12 @@ from hypothesis import strategies as st
 from shapely.affinity import rotate
 from shapely.geometry import Point, box
 
+from setfleet.agents import estimator as E
 from setfleet.agents import geometry as G
 from setfleet.agents import node as N
 from setfleet.agents import shared as S
 from setfleet.protocol.scenario.load import load_scenario, with_overrides
+from setfleet.protocol.messages import Estimate
 from setfleet.protocol.wire import Cut
 from setfleet.tools.runlog.audit import audit
 from setfleet.tools.runlog.mcaplog import iter_messages
@@ -172,24 +174,38 @@ def test_lost_messages_send_the_fleet_back_to_full_sets_and_keep_it_sound(tmp_pa
             assert not any(isinstance(z, Cut) for z in (e.undetected, *e.targets.values()))
 
 
-def test_cuts_nobody_can_rebuild_lose_nothing(tmp_path, monkeypatch):
-    # A ring of 24: every UAV starts from the same sets, so after step 0 each believes its
-    # neighbours hold its base and sends cuts; but each fused other sets at step 0, so
-    # none can rebuild them. A Zbar cut taken as the receiver's own Zbar would drop the
-    # targets the receiver has detected and the sender has not: the audit caught that.
-    sc = fleet_scenario(24, steps=4, planner="lawnmower", graph="ring")
-    actors = []
-    real = N.UavActor.__init__
-
-    def keep(self, *a, **kw):
-        real(self, *a, **kw)
-        actors.append(self)
-
-    monkeypatch.setattr(N.UavActor, "__init__", keep)
+def test_a_ring_names_no_base_and_sends_every_set_in_full(tmp_path):
+    # On a ring each UAV fuses other estimates than its neighbours, so no base is ever
+    # shared: nothing to compute, nothing to send (protocol.graph.fuses_as_its_neighbours).
+    sc = fleet_scenario(6, steps=4, planner="lawnmower", graph="ring")
     res = run_inprocess(sc, tmp_path)
-    rep = audit(res.log_path)
-    assert rep.ok and rep.violations == [], rep.text()
-    counts = Counter()
-    for a in actors:
-        counts.update(a.bases.counts)
-    assert counts["unresolved"] > 0 and counts["used"] == 0
+    ests = [m.decode() for m in iter_messages(res.log_path) if m.kind == "estimate"]
+    assert ests and all(e.base is None and not e.has_cuts for e in ests)
+
+
+def _shared(free, targets: dict, zbar) -> S.SharedBases:
+    s = S.SharedBases(free, True)
+    est = E.SetEstimate(targets, zbar)
+    s.in_sync = False
+    s.outgoing(est, est, 1)  # holds est as its base
+    return s
+
+
+def test_cuts_a_receiver_cannot_rebuild_stand_for_sets_that_hold_what_they_claim():
+    free = box(0, 0, 100, 100)
+    zbar = free.difference(box(0, 0, 40, 40))
+    mine = _shared(free, {2: box(10, 10, 20, 20)}, zbar)  # it has detected 2
+    theirs = _shared(free, {5: box(60, 60, 70, 70)}, zbar.difference(box(80, 80, 90, 90)))
+    assert mine.id != theirs.id and not mine.holds(Estimate(1, 1, 0, 0, 0, {}, zbar, base=theirs.id))
+    # The sender has not detected 2: its Zbar claims target 2, wherever it is in Z_2.
+    msg = Estimate(1, 1, 0.0, 0.0, 0.0, {5: Cut(box(60, 60, 62, 62))}, Cut(box(50, 50, 60, 60)), base=theirs.id)
+    got = mine.resolve(msg)
+    assert got.undetected.covers(box(10, 10, 20, 20)) and got.undetected.covers(zbar)
+    assert got.targets[5].covers(zbar)  # a target this UAV has not detected is in its Zbar
+    assert mine.counts["unresolved"] == 2 and mine.counts["used"] == 0
+    # A receiver that holds the base takes each cut as base minus region.
+    same = _shared(free, {5: box(60, 60, 70, 70)}, zbar.difference(box(80, 80, 90, 90)))
+    assert same.holds(msg)
+    got = same.resolve(msg)
+    assert isinstance(got.undetected, G.Based) and got.undetected.base is same.base.undetected
+    assert G.meet([got.targets[5]]).equals(box(60, 60, 70, 70).difference(box(60, 60, 62, 62)))
