@@ -411,8 +411,8 @@ def cut_from(base: BaseGeometry, s: BaseGeometry) -> BaseGeometry | None:
     Exact where the box covers base minus s and s lies within base, which a correction
     (a prediction minus what a camera saw) always does: base minus c is then s.
     """
-    if base.is_empty or s.is_empty:
-        return None
+    if base.is_empty or s.is_empty or vertex_count(base) + vertex_count(s) < WINDOW_MIN_VERTICES:
+        return None  # no window for so few vertices (and no cut much smaller than s)
     w = _window(_Base(base, shapely.get_coordinates(base)), s, shapely.get_coordinates(s))
     if w is None:
         return None
