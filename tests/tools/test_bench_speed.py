@@ -18,6 +18,7 @@ SECTIONS = (
     "### CPU ms per step by process while stepping",
     "## Phases per UAV step",
     "## Bytes",
+    "## Shared bases",
     "## Set vertex counts over time",
     "## Scaling",
     "## Audit",
@@ -47,6 +48,13 @@ def test_bench_speed_quick_makes_the_table_and_audits_clean(tmp_path):
         as_json = re.search(rf"\| {name} \| estimate, the same as JSON \(before issue 13\) \| \d+ \| (\d+) \|", md)
         assert binary and as_json and int(binary.group(1)) < int(as_json.group(1)), name
         assert re.search(rf"\| {name} \| decode a step \(all messages of a step; one sample per UAV", md), name
+    # issue 13's shared bases: on a complete graph most sets go as cuts, and each is
+    # taken from a base its receivers hold
+    for name in ("paper-moving", "scale-6-complete"):
+        row = re.search(rf"^\| {name} \| (\d+) \| (\d+) \| [0-9.]+ \| (\d+) \| (\d+) \|$", md, re.M)
+        assert row, name
+        cut, full, used, unresolved = map(int, row.groups())
+        assert cut > 0 and used > 0 and unresolved == 0, row.group(0)
     # the scaling table has the quick fleets, each with a realtime factor and memory
     for n in (3, 6):
         row = re.search(rf"^\| {n} \| complete \| .*$", md, re.M)

@@ -303,6 +303,30 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
              "graph of 24), and each decodes it. Since issue 13 estimates are protobuf with WKB sets; the row after "
              "them is the same estimates written as the JSON (GeoJSON sets) that was sent before.")
 
+    # -- shared bases --
+    L.append("")
+    L.append("## Shared bases (sets of the estimates, all UAVs of the first processes run)")
+    L.append("")
+    rows = []
+    for name in list(papers) + [k for k, sc in scaled.items() if sc.uavs.count == max(fleets, default=0)]:
+        proc = [r for r in runs.get(name, []) if r.executor == "processes"]
+        if not proc:
+            continue
+        c: dict[str, int] = {}
+        for k, st in proc[0].stats.items():
+            if k.startswith("uav-"):
+                for kind, n in st.get("cuts", {}).items():
+                    c[kind] = c.get(kind, 0) + n
+        sent = c.get("sent", 0) + c.get("full", 0)
+        rows.append([name, c.get("sent", 0), c.get("full", 0), fmt(c.get("sent", 0) / sent if sent else None, ".2f"),
+                     c.get("used", 0), c.get("unresolved", 0)])
+    L.append(table(["scenario", "sent as cuts", "sent in full", "share cut", "cuts taken from a base held",
+                    "cuts not rebuildable"], rows))
+    L.append("")
+    L.append("Where every UAV hears the same UAVs (a complete graph) each set goes as the region its camera cut from "
+             "the base that sender and receivers hold, named by its digest (agents/shared.py); in full after a lost "
+             "or late estimate, a base not held, and every 25 steps. A ring sends everything in full (0 and 0 here).")
+
     # -- vertices --
     L.append("")
     L.append("## Set vertex counts over time (fused sets, largest over UAVs; first processes run)")
