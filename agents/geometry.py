@@ -421,7 +421,9 @@ def cut_from(base: BaseGeometry, s: BaseGeometry) -> BaseGeometry | None:
     inside = _geos("cut_from", shapely.clip_by_rect, base, *w)
     if inside is None:
         inside = shapely.box(*w)
-    return subtract(inside, near(s, inside))
+    # Not subtract(): where GEOS fails it answers with a superset, outer for a set but
+    # not for a cut, which must stay outside s. The set goes in full then.
+    return _geos("cut_from", shapely.difference, inside, near(s, inside))
 
 
 def cut_all(base: BaseGeometry, regions: list[BaseGeometry]) -> BaseGeometry:

@@ -209,3 +209,16 @@ def test_cuts_a_receiver_cannot_rebuild_stand_for_sets_that_hold_what_they_claim
     got = same.resolve(msg)
     assert isinstance(got.undetected, G.Based) and got.undetected.base is same.base.undetected
     assert G.meet([got.targets[5]]).equals(box(60, 60, 70, 70).difference(box(60, 60, 62, 62)))
+
+
+def test_a_cut_that_geos_fails_is_no_cut(monkeypatch):
+    # subtract() answers a failed overlay with a superset, which is outer for a set but
+    # would cut targets out of one; cut_from sends the set in full instead.
+    base = _base(0)
+    s = G.subtract(base, _camera(200, 50, 30, 20, 10))
+
+    def broken(a, b, **kw):
+        raise shapely.errors.GEOSException("TopologyException: side location conflict")
+
+    monkeypatch.setattr(shapely, "difference", broken)
+    assert G.cut_from(base, s) is None
