@@ -22,11 +22,11 @@ from setfleet.agents.geometry import EMPTY
 from setfleet.agents.model import derive
 from setfleet.agents.planners import make_planner
 from setfleet.agents.planners.base import Neighbour, PlanContext
+from setfleet.agents.shared import SharedBases
 from setfleet.protocol import graph, keys
 from setfleet.protocol.bus import Actor, Outbox
 from setfleet.protocol.links import LinkModel
 from setfleet.protocol.messages import Detections, Estimate, Fused, Layers, Link, State
-from setfleet.agents.shared import SharedBases
 from setfleet.protocol.scenario import Scenario
 
 log = logging.getLogger(__name__)
@@ -408,7 +408,8 @@ class UavActor(Actor):
         due = [m for m, at in self.overdue if at <= now]
         self.overdue = [(m, at) for m, at in self.overdue if at > now]
         for msg in sorted(self.late.pop(k, []) + due, key=lambda m: (m.uav, m.step)):
-            # Sets of step k - d hold the targets at k - d: predict them to k first.
+            # Sets of step k - d hold the targets at k - d: predict them to k first (a set
+            # rebuilt from a cut, first rebuilt: prediction takes sets).
             sets = self._sets_of(msg)
             sets = E.SetEstimate({j: G.meet([z]) for j, z in sets.targets.items()}, G.meet([sets.undetected]),
                                  sets.layers, sets.tentative, sets.proven_false)
