@@ -123,6 +123,9 @@ def test_a_uav_killed_at_step_0_never_holds_up_the_start(tmp_path):
     assert differences(out / "log.mcap", tmp_path / "inproc" / "log.mcap") == []
 
 
+LONG_STEPS = 3000
+
+
 @contextlib.contextmanager
 def long_run(out, tmp_path):
     """A run long enough to be interrupted, once its world has served a few steps.
@@ -131,7 +134,9 @@ def long_run(out, tmp_path):
     whatever the test did, so no fleet outlives its test.
     """
     port, run_id = free_port(), f"long-{os.getpid()}-{time.monotonic_ns()}"
-    p = subprocess.Popen(SETFLEET + ["run", "paper-moving", "--planner", "lawnmower", "--steps", "400", "--out", str(out), "--quiet",
+    # Long: at 30 x realtime 400 steps were over in 13 s, and under load the test's
+    # signal could come after the last step (the run then drew its recording).
+    p = subprocess.Popen(SETFLEET + ["run", "paper-moving", "--planner", "lawnmower", "--steps", str(LONG_STEPS), "--out", str(out), "--quiet",
                                      "--listen", f"tcp/127.0.0.1:{port}", "--run-id", run_id],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -160,7 +165,7 @@ def test_sigint_to_the_supervisor_leaves_a_finished_log(tmp_path):
         assert reader.get_summary() is not None  # finished: it has its summary section
     rep = audit(out / "log.mcap")
     assert rep.checks > 0 and not rep.violations
-    assert 0 < len(steps_in(out / "log.mcap")) < 400
+    assert 0 < len(steps_in(out / "log.mcap")) < LONG_STEPS
     pids = json.loads((out / "pids.json").read_text())
     for pid in pids.values():
         with pytest.raises(ProcessLookupError):
