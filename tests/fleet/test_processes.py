@@ -127,7 +127,7 @@ LONG_STEPS = 3000
 
 
 @contextlib.contextmanager
-def long_run(out, tmp_path):
+def long_run(out, tmp_path, ignore_sigint: bool = False):
     """A run long enough to be interrupted, once its world has served a few steps.
 
     Yields (process, complete steps in the log then); the run is stopped on the way out
@@ -138,7 +138,8 @@ def long_run(out, tmp_path):
     # signal could come after the last step (the run then drew its recording).
     p = subprocess.Popen(SETFLEET + ["run", "paper-moving", "--planner", "lawnmower", "--steps", str(LONG_STEPS), "--out", str(out), "--quiet",
                                      "--listen", f"tcp/127.0.0.1:{port}", "--run-id", run_id],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         preexec_fn=(lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if ignore_sigint else None)
     try:
         with watch_fleet(port, run_id) as fleet:
             fleet.wait_step(8, p)
@@ -170,6 +171,15 @@ def test_sigint_to_the_supervisor_leaves_a_finished_log(tmp_path):
     for pid in pids.values():
         with pytest.raises(ProcessLookupError):
             os.kill(pid, 0)
+
+
+def test_a_run_started_with_sigint_ignored_still_stops_on_it(tmp_path):
+    # A parent that ignores SIGINT (a background job, a test runner's worker) hands that
+    # on, and Python then installs no handler of its own: the supervisor sets one.
+    with long_run(tmp_path / "run", tmp_path, ignore_sigint=True) as (p, _):
+        p.send_signal(signal.SIGINT)
+        p.communicate(timeout=30)
+        assert p.returncode == 130
 
 
 def test_salvage_recovers_every_step_before_a_recorder_kill(tmp_path):

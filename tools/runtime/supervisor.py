@@ -21,6 +21,7 @@ import secrets
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -174,7 +175,27 @@ def _spawn(p: Proc, out: Path, env: dict, append: bool = False) -> None:
                                    env=env, start_new_session=True)
 
 
+@contextlib.contextmanager
+def _interruptible():
+    """SIGINT raises KeyboardInterrupt here, whatever this process inherited: Python
+    leaves a SIGINT that was ignored at start-up ignored (a process started in the
+    background, or by a parent that ignores it), and a run would then never stop on it."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, before)
+
+
 def run_processes(sc: Scenario, out: Path, run_id: str, args) -> ProcessesResult:
+    with _interruptible():
+        return _run_processes(sc, out, run_id, args)
+
+
+def _run_processes(sc: Scenario, out: Path, run_id: str, args) -> ProcessesResult:
     out = Path(out)
     (out / "logs").mkdir(parents=True, exist_ok=True)
     (out / "stats").mkdir(parents=True, exist_ok=True)
