@@ -86,7 +86,8 @@ class UavActor(Actor):
         # Shared bases (agents/shared.py): the sets sent as cuts of the base, and
         # ``shared``, this UAV's own sets as it fuses them (as its neighbours take them).
         plain = self.max_misses == 0 and not self.false_alarms
-        self.bases = SharedBases(self.free, plain and graph.fuses_as_its_neighbours(scenario.comms, scenario.uavs.count, uav))
+        self.bases = SharedBases(self.free, plain and scenario.comms.shared_bases
+                                 and graph.fuses_as_its_neighbours(scenario.comms, scenario.uavs.count, uav))
         self.shared: E.SetEstimate | None = None
         self.k = 0
         self.phase = "idle"  # idle -> detections -> neighbours -> (next step) ... -> done

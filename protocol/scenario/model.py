@@ -77,6 +77,9 @@ class Comms:
     graph: str
     edges: tuple[tuple[int, int], ...]
     range_m: float
+    # Sets sent as cuts of a base the fleet shares (issue 13, agents/shared.py): off by
+    # default, as it moved bare-square's Zbar emptying from step 227 to 313 (README).
+    shared_bases: bool = False
 
 
 @dataclass(frozen=True)

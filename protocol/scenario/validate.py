@@ -69,7 +69,7 @@ _SECTIONS: dict[str, dict[str, tuple[str, Any]]] = {
         "perturbation": ("str", "disk"),
         "positions": ("points2", None),
     },
-    "comms": {"graph": ("str", "complete"), "edges": ("edges", []), "range_m": ("float", 0.0)},
+    "comms": {"graph": ("str", "complete"), "edges": ("edges", []), "range_m": ("float", 0.0), "shared_bases": ("bool", False)},
     "planner": {
         "kind": ("str", "sweep"),
         "horizon": ("int", 2),
@@ -113,6 +113,10 @@ def _check_kind(key: str, value: Any, kind: str) -> Any:
             out.append([num(c, f"{key}[{n}]") for c in p])
         return out
 
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise ScenarioError(key, f"expected true or false, got {value!r}")
+        return value
     if kind == "str":
         if not isinstance(value, str):
             raise ScenarioError(key, f"expected a string, got {value!r}")
@@ -374,7 +378,7 @@ def from_dict(doc: dict) -> Scenario:
         uavs=Uavs(u["count"], u["altitude_m"], u["speed_mps"], u["max_turn_rad"], tuple(map(tuple, u["start"]))),
         sensor=Sensor(tuple(s["fov_full_angle_rad"]), tuple(s["noise_box_m"]), p_det, q, rate),
         targets=Targets(t["count"], t["max_speed_mps"], t["perturbation"], tuple(map(tuple, t["positions"]))),
-        comms=Comms(c["graph"], tuple(map(tuple, c["edges"])), c["range_m"]),
+        comms=Comms(c["graph"], tuple(map(tuple, c["edges"])), c["range_m"], c["shared_bases"]),
         planner=PlannerSpec(p["kind"], p["horizon"], p["headings"], p["alpha"], p["mu"], p["criterion"]),
         faults=Faults(
             f["drop_probability"], f["delay_steps"], partitions, kills, freezes, f["latency_ms"], f["jitter_ms"]

@@ -23,6 +23,7 @@ from setfleet.agents import estimator as E
 from setfleet.agents import geometry as G
 from setfleet.agents import node as N
 from setfleet.agents import shared as S
+from setfleet.protocol.scenario import ScenarioError
 from setfleet.protocol.scenario.load import load_scenario, with_overrides
 from setfleet.protocol.messages import Estimate
 from setfleet.protocol.wire import Cut
@@ -129,7 +130,8 @@ def test_meet_mixes_cuts_and_full_sets_and_empty_ones():
 
 def _run(tmp_path, name, **changes):
     # The lawnmower flies the same paths whatever the sets: two runs differ by their sets only.
-    sc = with_overrides(load_scenario("paper-moving"), steps=30, **{"planner.kind": "lawnmower", **changes})
+    sc = with_overrides(load_scenario("paper-moving"), steps=30,
+                        **{"planner.kind": "lawnmower", "comms.shared_bases": True, **changes})
     res = run_inprocess(sc, tmp_path / name)
     rep = audit(res.log_path)
     assert rep.ok and rep.violations == [], rep.text()
@@ -174,13 +176,17 @@ def test_lost_messages_send_the_fleet_back_to_full_sets_and_keep_it_sound(tmp_pa
             assert not any(isinstance(z, Cut) for z in (e.undetected, *e.targets.values()))
 
 
-def test_a_ring_names_no_base_and_sends_every_set_in_full(tmp_path):
+def test_a_ring_or_a_scenario_without_the_key_names_no_base(tmp_path):
     # On a ring each UAV fuses other estimates than its neighbours, so no base is ever
     # shared: nothing to compute, nothing to send (protocol.graph.fuses_as_its_neighbours).
-    sc = fleet_scenario(6, steps=4, planner="lawnmower", graph="ring")
-    res = run_inprocess(sc, tmp_path)
-    ests = [m.decode() for m in iter_messages(res.log_path) if m.kind == "estimate"]
-    assert ests and all(e.base is None and not e.has_cuts for e in ests)
+    for n, sc in enumerate((fleet_scenario(6, steps=4, planner="lawnmower", graph="ring"),
+                            with_overrides(load_scenario("paper-moving"), steps=4))):  # off by default
+        assert sc.comms.shared_bases is (n == 0)
+        res = run_inprocess(sc, tmp_path / str(n))
+        ests = [m.decode() for m in iter_messages(res.log_path) if m.kind == "estimate"]
+        assert ests and all(e.base is None and not e.has_cuts for e in ests)
+    with pytest.raises(ScenarioError, match="comms.shared_bases"):
+        with_overrides(load_scenario("paper-moving"), **{"comms.shared_bases": "yes"})
 
 
 def _shared(free, targets: dict, zbar) -> S.SharedBases:

@@ -50,7 +50,7 @@ def test_bench_speed_quick_makes_the_table_and_audits_clean(tmp_path):
         assert re.search(rf"\| {name} \| decode a step \(all messages of a step; one sample per UAV", md), name
     # issue 13's shared bases: on a complete graph most sets go as cuts, and each is
     # taken from a base its receivers hold
-    for name in ("paper-moving", "scale-6-complete"):
+    for name in ("scale-6-complete",):  # the scale fleets turn them on (comms.shared_bases)
         row = re.search(rf"^\| {name} \| (\d+) \| (\d+) \| [0-9.]+ \| (\d+) \| (\d+) \|$", md, re.M)
         assert row, name
         cut, full, used, unresolved = map(int, row.groups())

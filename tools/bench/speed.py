@@ -119,15 +119,17 @@ def tiles_for(n: int) -> tuple[int, int]:
 
 
 def fleet_scenario(n: int, steps: int | None = None, planner: str = "lawnmower", seed: int = 1,
-                   graph: str = "complete") -> Scenario:
+                   graph: str = "complete", shared_bases: bool = True) -> Scenario:
     """paper-moving grown for n UAVs: its town tiled, 6 targets a tile drawn from the seed,
     UAVs spread along the south edge (the scenario default), the rest as paper-moving but
-    the communication graph."""
+    the communication graph, and shared bases on (``comms.shared_bases``: issue 13's
+    scale targets are measured with them)."""
     base = load_scenario("paper-moving")
     tx, ty = tiles_for(n)
     doc = copy.deepcopy(base.data)
     doc["name"] = f"scale-{n}-{graph}"
     doc["comms"]["graph"] = graph
+    doc["comms"]["shared_bases"] = shared_bases
     doc["seed"] = seed
     if steps is not None:
         doc["steps"] = steps
