@@ -23,8 +23,10 @@ every target the sender has not detected, its own base Zbar joined with its own 
 Z_j of each target it has detected and the sender has not (its Zbar alone would lack
 those). Only the neighbour's camera of this step is lost to it.
 
-When to send cuts. Only where a UAV and its neighbours hear the same UAVs (a complete
-graph without a range: :func:`setfleet.protocol.graph.fuses_as_its_neighbours`), and
+When to send cuts. Only where the scenario asks for them (``[comms] shared_bases``, off
+by default: see the README on bare-square), where a UAV and its neighbours hear the
+same UAVs (a complete graph without a range:
+:func:`setfleet.protocol.graph.fuses_as_its_neighbours`), and
 only when its fused sets are, as far as it can tell, those of every neighbour: at the
 last fusion every neighbour expected delivered on time, from the base this UAV held, and
 nothing came late. Otherwise, and every ``KEY_FRAME_STEPS``

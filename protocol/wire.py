@@ -44,8 +44,10 @@ of the sender's *base* minus the cut. The base is the sender's predicted sets k|
 without the free space's holes, the sets it corrected into this estimate; ``base`` is
 their digest (:func:`base_digest`). A receiver whose own base has that digest holds it
 bit for bit and takes the set as base minus cut; one that does not cannot rebuild the
-set, and uses its own base in its place, which holds every target as well (so a cut is
-never wrong to send, only useless to such a receiver). What a cut claims can be checked
+set, and takes in its place sets of its own that hold every target the sender's set
+claims (for a Zbar, its own base Zbar is not enough: it lacks the targets that only the
+receiver has detected; see ``agents/shared.py``). So a cut is never wrong to send, only
+useless to such a receiver. What a cut claims can be checked
 without the base: no target lies inside it. Estimates with layers never carry cuts.
 """
 
