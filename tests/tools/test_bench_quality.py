@@ -58,6 +58,9 @@ def test_scenarios_steps_seeds_and_variants():
     assert (ring.comms.graph, ring.comms.range_m, ring.name, ring.steps) == ("ring", 300.0, "paper-moving-ring300", 300)
     drop = BQ.scenario_for("paper-moving-drop40", "lawnmower", 2)
     assert drop.faults.drop_probability == 0.4 and drop.seed == 2
+    bdrop, bring = BQ.scenario_for("bare-square-drop40", "sweep", 1), BQ.scenario_for("bare-square-ring300", "sweep", 1)
+    assert (bdrop.faults.drop_probability, bdrop.steps, bdrop.uavs.count) == (0.4, 400, 4)
+    assert (bring.comms.graph, bring.comms.range_m, bring.steps, bring.faults.drop_probability) == ("ring", 300.0, 400, 0.0)
     s1, s2 = BQ.scenario_for("town-s2", "lawnmower", 1), BQ.scenario_for("town-s2", "lawnmower", 2)
     assert s1.obstacles == s2.obstacles and s1.targets.positions != s2.targets.positions and s1.steps == 150
     assert BQ.scenario_for("town-m1", "lawnmower", 1).steps == 300

@@ -16,7 +16,8 @@ Scenarios (``--scenarios``)
     measures steps 100-300), ``paper-moving-4`` and ``bare-square`` (400), the comms
     variants of paper-moving ``paper-moving-ring300`` (``comms.graph = "ring"``,
     ``comms.range_m = 300``) and ``paper-moving-drop40`` (``faults.drop_probability =
-    0.4``), 300 steps, and ``--towns N`` towns of :mod:`setfleet.tools.bench.towns`:
+    0.4``), 300 steps, the same two of bare-square ``bare-square-ring300`` and
+    ``bare-square-drop40``, 400 steps, and ``--towns N`` towns of :mod:`setfleet.tools.bench.towns`:
     ``town-s1..N`` (static, ``--static-steps``) and ``town-m1..N`` (moving at 3-5 m/s,
     300 steps). ``--steps`` overrides every run's length.
 
@@ -125,10 +126,14 @@ BUILTINS = ("paper-static", "paper-moving", "paper-moving-4", "bare-square")
 VARIANTS = {  # name -> (base, changes to its document)
     "paper-moving-ring300": ("paper-moving", {"comms": {"graph": "ring", "range_m": 300.0}}),
     "paper-moving-drop40": ("paper-moving", {"faults": {"drop_probability": 0.4}}),
+    # The same faults where the fleet can clear: a front holds only while the lanes loop in step.
+    "bare-square-ring300": ("bare-square", {"comms": {"graph": "ring", "range_m": 300.0}}),
+    "bare-square-drop40": ("bare-square", {"faults": {"drop_probability": 0.4}}),
 }
 SCENARIOS = (*BUILTINS, *VARIANTS)
 RUN_STEPS = {"paper-moving": 300, "paper-moving-4": 400, "bare-square": 400,
-             "paper-moving-ring300": 300, "paper-moving-drop40": 300}
+             "paper-moving-ring300": 300, "paper-moving-drop40": 300,
+             "bare-square-ring300": 400, "bare-square-drop40": 400}
 TOWN_MOVING_STEPS = 300
 STATIC_STEPS = 150
 SEEDS = 10
