@@ -103,6 +103,15 @@ class Grid:
         c0, c1 = self.col_range(bounds[0], bounds[2])
         return r0, max(r0, r1), c0, max(c0, c1)
 
+    def windows_of(self, xy: np.ndarray, half: float) -> tuple[np.ndarray, ...]:
+        """:meth:`window_of` of the squares of half-side ``half`` around points (n, 2), at once."""
+        x, y = xy[:, 0], xy[:, 1]
+        c0 = np.clip(np.floor((x - half - self.x0) / self.cell - SAMPLE_X), 0, self.cols).astype(np.int64)
+        c1 = np.clip(np.ceil((x + half - self.x0) / self.cell - SAMPLE_X) + 1, 0, self.cols).astype(np.int64)
+        r0 = np.clip(np.floor((y - half - self.y0) / self.cell - SAMPLE_Y), 0, self.rows).astype(np.int64)
+        r1 = np.clip(np.ceil((y + half - self.y0) / self.cell - SAMPLE_Y) + 1, 0, self.rows).astype(np.int64)
+        return r0, np.maximum(r0, r1), c0, np.maximum(c0, c1)
+
     def cell_of(self, x: float, y: float) -> tuple[int, int]:
         """(row, column) of the cell that holds (x, y), clipped to the grid."""
         r = min(self.rows - 1, max(0, math.floor((y - self.y0) / self.cell)))

@@ -250,11 +250,16 @@ class SweepPlanner(Planner):
         if not blind.any():
             return None
         flat = blind.ravel()
+        # A view sees only cells within its reach: those that see no blind cell from
+        # above (the square around them holds too few) are never worth their raster.
+        counts = np.zeros((blind.shape[0] + 1, blind.shape[1] + 1), dtype=np.int32)
+        counts[1:, 1:] = blind.cumsum(0).cumsum(1)
+        keys = self._detour_keys(pose)
+        r0, r1, c0, c1 = self.grid.windows_of(keys * VIEW_SPACING_M, self.views.reach)
+        above = self.grid.cell_area * (counts[r1, c1] - counts[r0, c1] - counts[r1, c0] + counts[r0, c0])
         best = None
-        for k in self.views.candidates(blind):
+        for k in map(tuple, keys[above >= DETOUR_MIN_M2].tolist()):
             x, y = k[0] * VIEW_SPACING_M, k[1] * VIEW_SPACING_M
-            if math.hypot(x - pose.x, y - pose.y) > DETOUR_REACH_M:
-                continue
             idx = self.views.view(k)
             value = self.grid.cell_area * int(np.count_nonzero(flat[idx])) if len(idx) else 0
             if value < DETOUR_MIN_M2:
@@ -263,6 +268,18 @@ class SweepPlanner(Planner):
             if best is None or score > best[0]:
                 best = (score, x, y)
         return None if best is None else (best[1], best[2])
+
+    def _detour_keys(self, pose: Pose) -> np.ndarray:
+        """The view lattice within ``DETOUR_REACH_M`` of the UAV and inside the area, in
+        sorted order (the order :meth:`Views.candidates` gives, so ties go the same way)."""
+        xmin, ymin, xmax, ymax = self.scenario.bounds
+        kx = range(max(math.ceil(xmin / VIEW_SPACING_M), math.floor((pose.x - DETOUR_REACH_M) / VIEW_SPACING_M)),
+                   min(math.floor(xmax / VIEW_SPACING_M), math.ceil((pose.x + DETOUR_REACH_M) / VIEW_SPACING_M)) + 1)
+        ky = range(max(math.ceil(ymin / VIEW_SPACING_M), math.floor((pose.y - DETOUR_REACH_M) / VIEW_SPACING_M)),
+                   min(math.floor(ymax / VIEW_SPACING_M), math.ceil((pose.y + DETOUR_REACH_M) / VIEW_SPACING_M)) + 1)
+        ij = np.array([(i, j) for i in kx for j in ky], dtype=np.int64).reshape(-1, 2)
+        near = np.hypot(ij[:, 0] * VIEW_SPACING_M - pose.x, ij[:, 1] * VIEW_SPACING_M - pose.y) <= DETOUR_REACH_M
+        return ij[near]
 
     # --- moving: the front ------------------------------------------------------------------
     def _racetrack(self) -> None:

@@ -85,8 +85,10 @@ class Views:
         span = math.ceil(reach / VIEW_SPACING_M) + 1
         # A view sees a block of the mask when they are within a footprint's reach (and
         # a block's diagonal) of each other.
-        self.view_offsets = [(dx, dy) for dx in range(-span, span + 1) for dy in range(-span, span + 1)
-                             if math.hypot(dx, dy) * VIEW_SPACING_M <= reach + 1.5 * VIEW_SPACING_M]
+        # For each row offset dy, the column offsets form one run -w..w (a disk).
+        self.view_rows = [(dy, max(dx for dx in range(span + 1) if math.hypot(dx, dy) * VIEW_SPACING_M <= reach + 1.5 * VIEW_SPACING_M))
+                          for dy in range(-span, span + 1)
+                          if math.hypot(0, dy) * VIEW_SPACING_M <= reach + 1.5 * VIEW_SPACING_M]
 
     def view(self, key: tuple[int, int]) -> np.ndarray:
         """Flat indices of the cells seen from a view position (heading-free: the disk
@@ -126,8 +128,12 @@ class Views:
         ok = (bx >= 0) & (bx < occ.shape[1]) & (by >= 0) & (by < occ.shape[0])
         occ[by[ok], bx[ok]] = True
         near = np.zeros((ny, nx), dtype=bool)
-        for dx, dy in self.view_offsets:
-            near |= occ[span + dy : span + dy + ny, span + dx : span + dx + nx]
+        run = np.zeros((occ.shape[0], occ.shape[1] + 1), dtype=np.int32)
+        run[:, 1:] = occ.cumsum(1)  # blocks marked in a run of a row: a difference of two sums
+        i = np.arange(nx)
+        for dy, w in self.view_rows:
+            rows = run[span + dy : span + dy + ny]
+            near |= (rows[:, span + i + w + 1] - rows[:, span + i - w]) > 0
         iy, ix = np.nonzero(near)
         return sorted(zip((ix + k0x).tolist(), (iy + k0y).tolist()))
 

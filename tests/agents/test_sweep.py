@@ -96,6 +96,38 @@ def test_the_same_inputs_give_the_same_plan():
     assert plans[0] == plans[1]
 
 
+def test_view_candidates_and_detour_lattice_are_the_brute_force_ones():
+    """The fast paths (a disk of offsets as one run per row, the detour's lattice around
+    the UAV, the windows of many squares at once) choose exactly what the plain loops did."""
+    from setfleet.agents.planners.views import VIEW_SPACING_M
+    from setfleet.agents.planners.sweep import DETOUR_REACH_M
+    sc = load_scenario("paper-static")
+    p = SweepPlanner(sc, 0)
+    views, g = p.views, p.grid
+    xmin, ymin, xmax, ymax = sc.bounds
+    rng = np.random.default_rng(3)
+    span = math.ceil(views.reach / VIEW_SPACING_M) + 1
+    offsets = [(dx, dy) for dx in range(-span, span + 1) for dy in range(-span, span + 1)
+               if math.hypot(dx, dy) * VIEW_SPACING_M <= views.reach + 1.5 * VIEW_SPACING_M]
+    for density in (0.0005, 0.003, 0.05):
+        mask = rng.random((g.rows, g.cols)) < density
+        rr, cc = np.nonzero(mask)
+        blocks = {(math.floor(g.xs[c] / VIEW_SPACING_M), math.floor(g.ys[r] / VIEW_SPACING_M)) for r, c in zip(rr, cc)}
+        kx = range(math.ceil(xmin / VIEW_SPACING_M), math.floor(xmax / VIEW_SPACING_M) + 1)
+        ky = range(math.ceil(ymin / VIEW_SPACING_M), math.floor(ymax / VIEW_SPACING_M) + 1)
+        naive = sorted((i, j) for i in kx for j in ky if any((i - dx, j - dy) in blocks for dx, dy in offsets))
+        assert views.candidates(mask) == naive and (density == 0.0005 or naive)
+    for x, y in rng.uniform([-30, -30], [530, 530], size=(20, 2)):
+        pose = Pose(float(x), float(y), 0.0)
+        every = [(i, j) for i in kx for j in ky
+                 if math.hypot(i * VIEW_SPACING_M - x, j * VIEW_SPACING_M - y) <= DETOUR_REACH_M]
+        assert [tuple(k) for k in p._detour_keys(pose).tolist()] == sorted(every)
+    pts = rng.uniform(0, 500, size=(200, 2))  # view positions: inside the area
+    r0, r1, c0, c1 = g.windows_of(pts, views.reach)
+    for k, (x, y) in enumerate(pts):
+        assert (r0[k], r1[k], c0[k], c1[k]) == g.window_of((x - views.reach, y - views.reach, x + views.reach, y + views.reach))
+
+
 def test_pursuit_goes_for_what_is_left():
     """Nothing left in the lane but a pocket far away: the UAV heads for it."""
     sc = field(2)
