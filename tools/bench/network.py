@@ -5,7 +5,9 @@ Every row runs ``setfleet run --hosts FILE`` with two hosts on 127.0.0.1: ``grou
 router reaches the ground's only through a :class:`~setfleet.tools.bench.proxy.FaultProxy`.
 At step ``at`` the row's fault is applied to that link (latency and bandwidth rows
 from the start), and the run is audited. Figures: the recovery time (from the fault
-to the first step at which the world serves UAV 1 again), the steps completed, the
+to the first step that needs the link at which the world serves UAV 1 again: two steps
+after the last one seen served when the fault hit, as the next may still be served from
+messages already across), the steps completed, the
 messages lost on the wire (published, never recorded) against the messages lost from
 the log (in the in-process run of the same scenario, not in this one), violations,
 and the exit ("ok", or the supervisor's error).
@@ -107,7 +109,12 @@ class Served:
                 self.cond.wait(0.2)
         return True
 
+    def last_step(self) -> int:
+        with self.cond:
+            return self.steps[-1][1] if self.steps else -1
+
     def recovery_after(self, t: float, k: int) -> float | None:
+        """Seconds from ``t`` to the first step after ``k`` served with UAV 1."""
         with self.cond:
             for at, step, uavs in self.steps:
                 if at > t and step > k and set(AIR_UAVS) <= uavs:
@@ -158,6 +165,10 @@ def run_row(row: NetRow, out: Path, ref: dict | None = None, base: str = "paper-
             served = Served(session, run_id)
             if row.kind not in ("none", "latency", "bandwidth") and served.wait_step(at, p, timeout):
                 fault_at = time.monotonic()
+                # The next step may still be served from UAV 1's messages already across
+                # (the world's detections for it left before the fault): the step after
+                # that is the first one that needs the link.
+                needs_link = served.last_step() + 2
                 if row.kind == "stall":
                     proxy.stall(row.value)
                 elif row.kind == "reset":
@@ -167,7 +178,7 @@ def run_row(row: NetRow, out: Path, ref: dict | None = None, base: str = "paper-
                     os.kill(pids["router/air"], signal.SIGKILL)
             _, err = p.communicate(timeout=timeout)
             if fault_at is not None:
-                recovery = served.recovery_after(fault_at, at)
+                recovery = served.recovery_after(fault_at, needs_link - 1)
                 if p.returncode != 0:
                     stop_s = time.monotonic() - fault_at
     finally:
