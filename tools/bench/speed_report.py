@@ -173,7 +173,6 @@ def _rows_scaling(runs: dict[str, list[Run]], scaled: dict[str, Scenario]) -> li
         inproc = next((r for r in rs if r.executor == "inprocess"), None)
         uav_rss = [s.get("max_rss_mb") for k, s in (proc.stats.items() if proc else []) if k.startswith("uav-")]
         uav_cpu = [proc.cpu_ms(k) for k in (proc.step_cpu_s if proc else []) if k.startswith("uav/")]
-        steps = proc.steps if proc and proc.steps else sc.steps
         rows.append({
             "uavs": n, "sc": sc, "graph": sc.comms.graph,
             "rtf_proc": proc.rtf if proc else None, "rtf_inproc": inproc.rtf if inproc else None,
@@ -247,12 +246,15 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
     width = max((len(r) for r in rows), default=1)
     L.append(table(["scenario"] + ["ms per step"] * (width - 1), [r + [""] * (width - len(r)) for r in rows]))
 
+    # The detailed tables: the paper scenarios and the largest scaled fleet.
+    detailed = list(papers) + [k for k, sc in scaled.items() if sc.uavs.count == max(fleets, default=0)]
+
     # -- phases --
     L.append("")
     L.append("## Phases per UAV step (ms; processes executor, every UAV and run pooled)")
     L.append("")
     rows = []
-    for name in list(papers) + [k for k, sc in scaled.items() if sc.uavs.count == max(fleets, default=0)]:
+    for name in detailed:
         proc = [r for r in runs.get(name, []) if r.executor == "processes"]
         pooled: dict[str, list[float]] = {}
         for r in proc:
@@ -280,7 +282,7 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
     L.append("## Bytes (log.mcap payloads, first processes run)")
     L.append("")
     rows = []
-    for name in list(papers) + [k for k, sc in scaled.items() if sc.uavs.count == max(fleets, default=0)]:
+    for name in detailed:
         proc = [r for r in runs.get(name, []) if r.executor == "processes" and (r.out / "log.mcap").is_file()]
         if not proc:
             continue
@@ -308,7 +310,7 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
     L.append("## Shared bases (sets of the estimates, all UAVs of the first processes run)")
     L.append("")
     rows = []
-    for name in list(papers) + [k for k, sc in scaled.items() if sc.uavs.count == max(fleets, default=0)]:
+    for name in detailed:
         proc = [r for r in runs.get(name, []) if r.executor == "processes"]
         if not proc:
             continue
