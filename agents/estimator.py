@@ -342,6 +342,53 @@ def _fuse_layered(own: SetEstimate, received: list[SetEstimate]) -> SetEstimate:
     return _assemble(families, zbar, own, tentative, proven)
 
 
+def fold(est: SetEstimate, alpha: float, min_area: float) -> SetEstimate:
+    r"""Give up tentative targets that cost more than they hold: each goes back into Zbar.
+
+    A tentative target j whose set C_q has grown past ``min_area`` (with moving targets
+    a false alarm's set grows 5 m a step, and once no view can hold it, q + 1 empty
+    views of all of it can no longer come) is *folded*: every C_m of Zbar becomes
+    C_m(Zbar) union C_m(Z_j), and j leaves D, when that adds less to Phi's term of
+    Zbar, alpha x area, than j's own term, its area over |D| (the mean over D of Phi
+    would rise when a set below the mean leaves: that is no cost of j's). A false
+    alarm's set lies almost wholly inside Zbar (it starts as Zbar cut to its box, and
+    the same views cut both), so the union adds next to nothing to Zbar, while Phi, the
+    log and the fusion lose a set as large as a good part of the town and its q layers.
+
+    Soundness. The invariant of the module (a set of known misses M with x in C_m for
+    m >= |M|) holds for every target afterwards: one not in D was in C_m(Zbar), which
+    the union keeps; j itself, if it is a target at all, was in C_m(Z_j) for m >= |M_j|,
+    so it is in the union, and Zbar now claims it as it claims every target not in D.
+    D only lost j; fusion takes a neighbour's Zbar for j from then on (it holds j), and
+    a neighbour that still has j brings it back with its Z_j, met with this Zbar: both
+    hold j. Seen again, j is a new tentative target, cut from a Zbar that holds it.
+    Static targets' sets never grow past their box, so nothing is folded there.
+    """
+    if not est.tentative:
+        return est
+    q = est.q
+    big = sorted((z.area, j) for j, z in est.targets.items() if j in est.tentative and z.area > min_area)
+    if not big:
+        return est
+    n = len(est.targets)
+    zbar = est.family(None, q)
+    top, top_area = zbar[-1], zbar[-1].area
+    folded = []
+    for area, j in reversed(big):  # the largest first: the one worth most
+        u = G.union([top, est.targets[j]])
+        if alpha * (u.area - top_area) > area / n:
+            continue
+        folded.append(j)
+        top, top_area = u, u.area
+    if not folded:
+        return est
+    fams = [est.family(j, q) for j in folded]
+    zbar = tuple(G.union([zbar[m], *(f[m] for f in fams)]) for m in range(q)) + (top,)
+    families = {j: est.family(j, q) for j in est.targets if j not in folded}
+    tentative = {j: v for j, v in est.tentative.items() if j not in folded}
+    return _assemble(families, zbar, est, tentative, est.proven_false)
+
+
 def phi(est: SetEstimate, alpha: float) -> float:
     """Phi(Z_i, Zbar_i) of section 1.2: mean detected-set area + alpha x undetected area."""
     n = len(est.targets)

@@ -78,6 +78,10 @@ class UavActor(Actor):
         self.max_misses = sensor.max_misses
         self.false_alarms = sensor.false_alarm_rate > 0
         self.sets = E.initial(self.free, self.max_misses, self.false_alarms)  # predicted k|k-1
+        # With moving targets, a tentative target whose set no longer fits in a footprint
+        # goes back into Zbar when that lowers Phi (estimator.fold).
+        view_m2 = self.sensor.footprint(0.0, 0.0, scenario.uavs.altitude_m, 0.0).area
+        self.fold_m2 = view_m2 if self.false_alarms and moving else None
         self.local: E.SetEstimate | None = None  # k|k, after correction
         # What goes on the wire and into fusion: the local sets without the free space's
         # holes (agents/holes.py); fusion puts them back.
@@ -423,6 +427,8 @@ class UavActor(Actor):
             # Simplified without the buildings' holes, which then go back exact: the cap
             # counts the vertices the fleet cut, and a simplification never shrinks a wall.
             fused = E.fuse(self.shared, received) if received else self.wire
+            if self.fold_m2 is not None:
+                fused = E.fold(fused, self.scenario.planner.alpha, self.fold_m2)
             fused = E.bound_complexity(fused, self.max_vertices, SIMPLIFY_TOL_M, self.max_target_vertices)
             fused = H.restore(fused, self.holes)
         ctx = PlanContext(self.uav, k, self.pose, fused, tuple(self.known[j] for j in sorted(self.known)), self.scenario, self.sensor)

@@ -1,12 +1,13 @@
 """The estimator under an imperfect detector (issue 12): misses within q and false alarms.
 
-The property test drives the estimator itself (correct, fuse, predict) with a camera
-flown by Hypothesis over a small town, and lets Hypothesis choose every miss (any view
-of a target in the FoV, as long as that target's misses stay within q) and every false
-alarm (where, how many, with which box). Two or three UAVs fuse each other's sets,
-sometimes one step late. Every target must stay in every set that claims it, every C_m
-of the layers included from its count of misses up, and no target may ever be proven a
-false alarm.
+The property test drives the estimator itself (correct, fuse, fold, predict) with a
+camera flown by Hypothesis over a small town, and lets Hypothesis choose every miss (any
+view of a target in the FoV, as long as that target's misses stay within q) and every
+false alarm (where, how many, with which box). Two or three UAVs fuse each other's sets,
+sometimes one step late, and may fold tentative targets back into Zbar (real targets
+detected once among them). Every target must stay in every set that claims it, every
+C_m of the layers included from its count of misses up, and no target may ever be
+proven a false alarm.
 """
 
 from __future__ import annotations
@@ -61,13 +62,16 @@ def runs(draw):
     poses = [[(draw(st.floats(20, 180)), draw(st.floats(20, 180)), draw(st.floats(-3.1, 3.1))) for _ in range(n_uav)]
              for _ in range(steps)]
     seed = draw(st.integers(0, 2**31 - 1))
-    return q, fa, n_uav, steps, speed, targets, poses, seed, draw
+    # Folding tentative targets back into Zbar: never, or past a set area small enough
+    # that real targets detected once get folded too.
+    fold = draw(st.sampled_from([None, 0.0, 60.0, 400.0]))
+    return q, fa, n_uav, steps, speed, targets, poses, seed, fold, draw
 
 
 @settings(max_examples=60, deadline=None, derandomize=True)
 @given(runs())
 def test_every_target_within_q_misses_stays_in_every_set(run):
-    q, fa, n_uav, steps, speed, targets, poses, seed, draw = run
+    q, fa, n_uav, steps, speed, targets, poses, seed, fold, draw = run
     rng = np.random.default_rng(seed)
     motion = E.Motion(speed, "disk", FREE)
     ests = [E.initial(FREE, q, fa) for _ in range(n_uav)]
@@ -99,7 +103,10 @@ def test_every_target_within_q_misses_stays_in_every_set(run):
             others = [local[l] for l in range(n_uav) if l != i]
             if prev_local is not None and draw(st.booleans()):
                 others.append(E.predict(prev_local[(i + 1) % n_uav], motion))  # a late one
-            fused.append(E.bound_complexity(E.fuse(local[i], others), 64, 0.25))
+            f = E.fuse(local[i], others)
+            if fold is not None:
+                f = E.fold(f, draw(st.sampled_from([0.01, 1.0, 100.0])), fold)
+            fused.append(E.bound_complexity(f, 64, 0.25))
         for est in [*local, *fused]:
             for j, p in enumerate(pos):
                 pt = Point(p)
@@ -180,3 +187,27 @@ def test_a_box_that_misses_zbar_is_proven_false_at_once_and_a_second_view_confir
     other = E.correct(E.SetEstimate({}, PLAIN, None, {}), FOV, [(6, box(72, 72, 82, 82))], PLAIN, (1, 3))
     assert E.fuse(out, [other]).tentative == {}  # two UAVs' views confirm too
     assert E.fuse(out, [out]).tentative == {6: (0, 3)}  # the same view twice does not
+
+
+def test_a_tentative_set_past_a_view_folds_into_zbar_when_it_costs_less_than_it_holds():
+    q = 1
+    est = E.correct(E.initial(PLAIN, q, True), FOV, [(7, box(25, 25, 35, 35))], PLAIN, (0, 0))
+    grown = E.predict(est, E.Motion(20.0, "disk", PLAIN), 2)  # a set of about 5,000 m2
+    assert 7 in grown.tentative and grown.targets[7].area > 4000
+    zbar = grown.family(None, q)
+    assert E.fold(grown, 1.0, 10_000.0) is grown  # under the threshold: kept
+    out = E.fold(grown, 1.0, 1000.0)
+    assert 7 not in out.targets and 7 not in out.tentative and 7 not in out.proven_false
+    for m in range(q + 1):  # Zbar holds what the set held, and what it held before
+        assert out.family(None, q)[m].covers(grown.family(7, q)[m]) and out.family(None, q)[m].covers(zbar[m])
+    assert E.phi(out, 1.0) < E.phi(grown, 1.0)
+    # Zbar already holds all but a sliver of the set: folded. Where Zbar is far from the set
+    # (here, cleared), the union would cost alpha x the set's area, more than its term
+    # of Phi: kept.
+    cleared = E.SetEstimate(grown.targets, G.subtract(grown.undetected, box(0, 0, 80, 80)),
+                            E.Layers((G.subtract(zbar[0], box(0, 0, 80, 80)),), grown.layers.targets), grown.tentative)
+    assert E.fold(cleared, 1.5, 1000.0).targets.keys() == {7}
+    # A confirmed target is never folded; seen again, a folded one is a new tentative target.
+    assert 7 in E.fold(E.SetEstimate(grown.targets, grown.undetected, grown.layers, {}), 1.0, 1000.0).targets
+    again = E.correct(out, box(0, 0, 100, 100), [(7, box(40, 40, 50, 50))], PLAIN, (0, 3))
+    assert again.tentative == {7: (0, 3)} and again.targets[7].covers(box(40, 40, 50, 50))

@@ -124,7 +124,7 @@ def test_not_an_mcap_file_is_a_breach(tmp_path):
     assert not rep.ok and rep.breaches
 
 
-def _detector_log(path: Path, sc, misses, phantom_in_d: bool):
+def _detector_log(path: Path, sc, misses, phantom_in_d: bool, folded: bool = False):
     """One step by hand with an imperfect detector: target 0 is outside every set."""
     from setfleet.protocol.detector import FalseAlarm
 
@@ -141,7 +141,8 @@ def _detector_log(path: Path, sc, misses, phantom_in_d: bool):
         w.write(keys.WORLD_TRUTH, 0, truth.encode())
         est = E.SetEstimate(targets, zbar)
         for cls, extra in ((Estimate, {}), (Fused, {"phi": E.phi(est, 1.0), "fov": box(0, 0, 10, 10)})):
-            m = cls(0, 0, 20.0, 20.0, 0.8, targets, zbar, (), None, tentative, () if phantom_in_d else (9,), **extra)
+            refuted = () if phantom_in_d or folded else (9,)
+            m = cls(0, 0, 20.0, 20.0, 0.8, targets, zbar, (), None, tentative, refuted, **extra)
             w.write(keys.estimate(0) if cls is Estimate else keys.fused(0), 0, m.encode())
         w.finish()
 
@@ -162,7 +163,11 @@ def test_the_audit_checks_only_targets_within_q_misses_and_counts_phantoms(small
     assert [v.target for v in rep.violations] == [0, 0]
     det = rep.detector_summary()
     assert det["tentative"] == 1 and det["false_alarms_proven"] == 0 and det["phantoms_confirmed"] == 0
+    assert det["phantoms_folded"] == 0
     assert 9 not in rep.first_detected  # a phantom is no target
+    _detector_log(tmp_path / "folded.mcap", sc, [2, 0, 0], phantom_in_d=False, folded=True)  # neither in D nor refuted
+    det = audit(tmp_path / "folded.mcap").detector_summary()
+    assert det["phantoms_folded"] == 1 and det["false_alarms_proven"] == 0 and det["phantoms_over_30_steps_unproven"] == 0
 
 
 def test_the_audit_checks_each_layer_a_target_must_be_in(small, tmp_path):

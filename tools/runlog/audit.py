@@ -81,12 +81,13 @@ class AuditReport:
     def detector_summary(self) -> dict:
         """Tentative targets, false alarms proven and targets confirmed, over the fleet at
         the end of the run (an id counts once if some UAV has it so), and the phantoms."""
-        tentative, proven, confirmed = set(), set(), set()
+        tentative, proven, confirmed, held = set(), set(), set(), set()
         for m in self.last_fused.values():
             t = set(m.tentative or {})
             tentative |= t
             proven |= set(m.proven_false or ())
             confirmed |= set(m.targets) - t
+            held |= set(m.targets)
         tentative -= confirmed | proven
         old = {j for j, (k, _) in self.phantoms.items() if k <= self.last_step - 30}
         return {
@@ -97,6 +98,8 @@ class AuditReport:
             "targets_confirmed": len(confirmed - set(self.phantoms)),
             "phantoms_confirmed": len(confirmed & set(self.phantoms)),
             "phantoms_over_30_steps_unproven": len(old - proven),
+            # unproven and in no UAV's D: folded back into Zbar (estimator.fold)
+            "phantoms_folded": len(set(self.phantoms) - proven - held),
             "checks_beyond_max_misses": self.beyond_q,
         }
 

@@ -53,7 +53,8 @@ def table(summary: dict) -> str:
     if "detector" in summary:
         d = summary["detector"]
         rows.append(("detector", f"q = {d['max_misses']}: {d['targets_confirmed']} targets confirmed, {d['tentative']} "
-                                 f"tentative, {d['false_alarms_proven']} of {d['false_alarms_made']} false alarms proven"))
+                                 f"tentative, {d['false_alarms_proven']} of {d['false_alarms_made']} false alarms proven"
+                                 + (f", {d['phantoms_folded']} folded into Zbar" if d.get("phantoms_folded") else "")))
     if "messages_published" in summary:
         rows.append(("messages", f"{summary['messages_published']} published, {summary['messages_recorded']} recorded"))
     if summary.get("rejected"):
