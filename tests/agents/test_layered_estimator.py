@@ -77,7 +77,6 @@ def test_every_target_within_q_misses_stays_in_every_set(run):
     ests = [E.initial(FREE, q, fa) for _ in range(n_uav)]
     pos = np.array(targets, dtype=float)
     misses = [0] * len(targets)
-    known = [[0] * len(targets) for _ in range(n_uav)]  # an upper bound of what each UAV can know
     next_id = 100
     prev_local = None
     for k in range(steps):

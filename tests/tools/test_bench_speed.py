@@ -63,6 +63,9 @@ def test_bench_speed_quick_makes_the_table_and_audits_clean(tmp_path):
         assert cells[6] != "-" and cells[7] != "-", cells  # RTF processes, in-process
         assert cells[12] != "-", cells  # RSS per UAV
     assert "Containment violations in all runs: 0" in md
+    # issue 13's target of processes against the in-process executor, from both executors' runs
+    for name in ("paper-static", "paper-moving"):
+        assert re.search(rf"\| {name}: processes over Zenoh >= 0.8 x the in-process speed \(median RTFs\) \| \d+\.\d+ \| (met|MISSED) \|", md), name
     assert not re.search(r"\| (processes|inprocess) \| \d+ \| \d+ \| [1-9]", md), "a run with violations"
     assert (out / "scaling.png").stat().st_size > 1000
     assert (out / "runs" / "paper-static-proc-1" / "log.mcap").is_file()

@@ -18,12 +18,14 @@ from setfleet.tools.bench.stats import (JSON_ESTIMATE, fmt, fmt_rtf, flat_ratio,
 
 PHASES = ("decode", "correct", "encode", "wait", "fuse", "plan", "encode_fused", "predict")
 KINDS = ("state", "detections", "estimate", "fused", "truth")
+# The targets of issues 7 and 13 (issue 13's where both set one), reported, never asserted.
 TARGET_RTF_STATIC = 50.0
 TARGET_FIRST_STEP_S = 3.0
-TARGET_RTF_24 = 2.0
+TARGET_RTF_24 = {"complete": 2.0, "ring": 4.0}  # 24 UAVs on the 1.5 km town, by graph
+TARGET_RTF_48 = 1.0  # 48 UAVs on the 3 km town, ring or a 600 m range
 TARGET_RSS_UAV_MB = 150.0
-TARGET_FLAT_RATIO = 1.2
-# The targets of issue 7, reported (never asserted): TARGET_* above.
+TARGET_FLAT_RATIO = 1.1
+TARGET_PROC_OVER_INPROC = 0.8  # processes over Zenoh against the in-process executor, by speed
 
 
 @dataclass
@@ -146,7 +148,8 @@ def plot_scaling(rows: list[dict], path: Path) -> None:
         b.plot(n, [r["rss_recorder"] or float("nan") for r in rs], "v" + style, color="C2", label=f"recorder, {g}")
         b.plot(n, [r["rss_inproc"] or float("nan") for r in rs], "s" + style, color="C1", label=f"in-process (whole fleet), {g}")
         b.plot(n, [r["rss_world"] or float("nan") for r in rs], "^" + style, color="C3", label=f"world, {g}")
-    a.axhline(TARGET_RTF_24, color="k", ls=":", lw=1, label=f"target for 24 UAVs: {TARGET_RTF_24:g}x")
+    for (g, t), ls in zip(sorted(TARGET_RTF_24.items()), (":", "-.")):
+        a.axhline(t, color="k", ls=ls, lw=1, label=f"target for 24 UAVs, {g} graph: {t:g}x")
     b.axhline(TARGET_RSS_UAV_MB, color="k", ls=":", lw=1, label=f"target per UAV: {TARGET_RSS_UAV_MB:g} MB")
     for ax in (a, b):
         ax.set_xscale("log", base=2)
@@ -432,7 +435,7 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
 
     # -- targets --
     L.append("")
-    L.append("## Targets (issue 7)")
+    L.append("## Targets (issues 7 and 13)")
     L.append("")
     trows = []
     st = [r for r in runs.get("paper-static", []) if r.executor == "processes"]
@@ -441,10 +444,21 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
     trows.append([f"paper-static, processes, >= {TARGET_RTF_STATIC:g}x realtime (T = 1 s)", fmt(rtf) + "x", _verdict(rtf, TARGET_RTF_STATIC, True)])
     trows.append([f"paper-static, first step within {TARGET_FIRST_STEP_S:g} s of the command", fmt(first, ".2f") + " s",
                   _verdict(first, TARGET_FIRST_STEP_S, False)])
-    for big in (r for r in srows if r["uavs"] == 24):
-        trows.append([f"24 UAVs on 1.5 km x 1.5 km ({big['graph']} graph), >= {TARGET_RTF_24:g}x realtime",
-                      fmt_rtf(big["rtf_proc"]) + "x", _verdict(big["rtf_proc"], TARGET_RTF_24, True)])
-        trows.append([f"24 UAVs ({big['graph']} graph), < {TARGET_RSS_UAV_MB:g} MB resident per UAV process",
+    for name in ("paper-static", "paper-moving"):
+        rs = runs.get(name, [])
+        wp = median(r.rtf for r in rs if r.executor == "processes")
+        wi = median(r.rtf for r in rs if r.executor == "inprocess")
+        ratio = wp / wi if wp and wi else None
+        trows.append([f"{name}: processes over Zenoh >= {TARGET_PROC_OVER_INPROC:g} x the in-process speed (median RTFs)",
+                      fmt(ratio, ".2f"), _verdict(ratio, TARGET_PROC_OVER_INPROC, True)])
+    for big in (r for r in srows if r["uavs"] in (24, 48)):
+        target = TARGET_RTF_24.get(big["graph"]) if big["uavs"] == 24 else TARGET_RTF_48
+        if target is None:
+            continue
+        x0, y0, x1, y1 = big["sc"].bounds
+        trows.append([f"{big['uavs']} UAVs on {(x1 - x0) / 1000:g} x {(y1 - y0) / 1000:g} km ({big['graph']} graph), >= {target:g}x realtime",
+                      fmt_rtf(big["rtf_proc"]) + "x", _verdict(big["rtf_proc"], target, True)])
+        trows.append([f"{big['uavs']} UAVs ({big['graph']} graph), < {TARGET_RSS_UAV_MB:g} MB resident per UAV process",
                       fmt(big["rss_uav"], ".0f") + " MB", _verdict(big["rss_uav"], TARGET_RSS_UAV_MB, False)])
     if lr is not None:
         _, _, ratio = flat_ratio(lr.cpu, lr.steps)
