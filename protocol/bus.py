@@ -97,6 +97,7 @@ class InMemoryBus:
         self.delivered = 0
         self.published = 0
         self._dead: list[Actor] = []
+        self._version = 0  # changes whenever an actor leaves or joins the bus
 
     def outbox(self, actor: Actor) -> Outbox:
         bus = self
@@ -122,6 +123,7 @@ class InMemoryBus:
         """Cut off (a freeze past the lease): peers see it die, it receives nothing."""
         if actor in self.actors:
             self.actors.remove(actor)
+            self._version += 1
             for other in list(self.actors):
                 other.on_peer(actor.name, False, self.outbox(other))
 
@@ -131,15 +133,31 @@ class InMemoryBus:
             for other in list(self.actors):
                 other.on_peer(actor.name, True, self.outbox(other))
             self.actors.append(actor)
+            self._version += 1
 
     def run(self, on_delivery: Callable[[str], None] | None = None) -> None:
         for a in list(self.actors):
             a.start(self.outbox(a))
+        # An actor declares its subscriptions once, as on Zenoh; which actors take a key
+        # is asked for every message (a 24-UAV step delivers about 600 to 26 actors).
+        subs: dict[int, tuple[str, ...]] = {}
+        boxes: dict[int, Outbox] = {}
+        takers: dict[str, list[Actor]] = {}  # for the actors on the bus as of self._version
+        version = self._version
         while self.queue:
             key, payload = self.queue.popleft()
-            for a in list(self.actors):
-                if any(keys.matches(p, key) for p in a.subscriptions()):
-                    self.delivered += 1
-                    a.on_message(key, payload, self.outbox(a))
+            if version != self._version:
+                takers.clear()
+                version = self._version
+            served = takers.get(key)
+            if served is None:
+                for a in self.actors:
+                    if id(a) not in subs:
+                        subs[id(a)] = tuple(a.subscriptions())
+                        boxes[id(a)] = self.outbox(a)
+                served = takers[key] = [a for a in self.actors if any(keys.matches(p, key) for p in subs[id(a)])]
+            for a in served:  # those on the bus when the message is taken, as a snapshot
+                self.delivered += 1
+                a.on_message(key, payload, boxes[id(a)])
             if on_delivery is not None:
                 on_delivery(key)

@@ -20,6 +20,10 @@ from shapely.geometry.base import BaseGeometry
 
 from setfleet.protocol.errors import ProtocolError
 
+# The empty set, decoded as one object (sets are immutable): building a new one costs
+# a WKT parse, 4 us, and an estimate of a large fleet holds many (24 UAVs: 6 a message).
+EMPTY = MultiPolygon()
+
 MAX_VERTICES = 200_000
 
 
@@ -147,8 +151,10 @@ def decode_set(obj: Any, where: str = "set", strict: bool = True) -> BaseGeometr
         g = _from_arrays(obj["type"], *arrays)
     elif obj["type"] == "Polygon":
         g = _polygon(coords, where)
+    elif not coords:
+        return EMPTY
     else:
-        g = MultiPolygon([_polygon(p, where) for p in coords]) if coords else MultiPolygon()
+        g = MultiPolygon([_polygon(p, where) for p in coords])
     if shapely.get_num_coordinates(g) > MAX_VERTICES:
         raise ProtocolError(f"{where}: more than {MAX_VERTICES} vertices")
     if not g.is_valid:

@@ -19,13 +19,12 @@ import hashlib
 
 import numpy as np
 import shapely
-from shapely.geometry import MultiPolygon
 from shapely.geometry.base import BaseGeometry
 
 from setfleet.protocol.errors import ProtocolError
-from setfleet.protocol.geojson import _VALID, MAX_VERTICES, _ValidSets
+from setfleet.protocol.geojson import _VALID, EMPTY, MAX_VERTICES, _ValidSets
 
-EMPTY_WKB = shapely.to_wkb(MultiPolygon(), output_dimension=2, byte_order=1, flavor="iso")
+EMPTY_WKB = shapely.to_wkb(EMPTY, output_dimension=2, byte_order=1, flavor="iso")
 _POLYGON, _MULTIPOLYGON = 3, 6
 _HEADERS = {b"\x01\x03\x00\x00\x00": _POLYGON, b"\x01\x06\x00\x00\x00": _MULTIPOLYGON}
 
@@ -124,7 +123,7 @@ def decode_sets(blobs: list[bytes], where: str = "set") -> list[BaseGeometry]:
     todo: list[tuple[int, bytes, bytes, bytes | None]] = []  # (index, WKB, digest, key if known)
     for n, b in enumerate(blobs):
         if b == EMPTY_WKB:
-            out[n] = MultiPolygon()  # as GeoJSON's empty set: a new one, never cached
+            out[n] = EMPTY  # as GeoJSON's empty set
             continue
         if not isinstance(b, bytes) or _HEADERS.get(b[:5]) is None:
             raise ProtocolError(f"{where}: expected a little-endian ISO WKB Polygon or MultiPolygon, 2D")
