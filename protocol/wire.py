@@ -217,7 +217,7 @@ def unpack(payload: bytes) -> dict:
     if (cut or zbar_cut) and (not p.HasField("base") or p.HasField("layers")):
         raise ProtocolError("cuts need a base, and come without layers")
     # In the order the JSON decoder reads them (targets, layers, undetected): sets are
-    # looked up in and added to the cache of valid sets in that order (wkb._content_keys).
+    # looked up in and added to the cache of valid sets in that order (wkb._content_key).
     blobs = [t.cut_wkb if t.id in cut else t.set_wkb for t in p.targets]
     layers = None
     if p.HasField("layers"):

@@ -109,12 +109,12 @@ def test_which_sets_are_one_object_does_not_depend_on_the_wire():
     j = Estimate.decode(orjson.dumps(msg.to_json()), "json")  # a set read as JSON is the one read as WKB
     assert j.undetected is b.undetected and j.targets[1] is b.targets[1]
     from setfleet.protocol.geojson import _ValidSets, _fast_arrays, encode_set
-    from setfleet.protocol.wkb import _content_keys
+    from setfleet.protocol.wkb import _content_key, encode_sets
 
     sets = [g, MULTI, HOLED, box(1, 1, 2, 2)]
-    keys = _content_keys(np.array(sets, dtype=object), np.array([6 if x.geom_type == "MultiPolygon" else 3 for x in sets]))
-    for x, k in zip(sets, keys):
+    for x, b in zip(sets, encode_sets(sets)):
         d = encode_set(x)
+        k = _content_key(b, 6 if x.geom_type == "MultiPolygon" else 3, "set")
         assert _ValidSets.key(d["type"], *_fast_arrays(d["type"], d["coordinates"])) == k
 
 
