@@ -78,8 +78,8 @@ class UavActor(Actor):
         self.max_misses = sensor.max_misses
         self.false_alarms = sensor.false_alarm_rate > 0
         self.sets = E.initial(self.free, self.max_misses, self.false_alarms)  # predicted k|k-1
-        # With moving targets, a tentative target whose set no longer fits in a footprint
-        # goes back into Zbar when that lowers Phi (estimator.fold).
+        # With moving targets, a tentative target whose set has outgrown a footprint goes
+        # back into Zbar when that costs Phi less than the set (estimator.fold).
         view_m2 = self.sensor.footprint(0.0, 0.0, scenario.uavs.altitude_m, 0.0).area
         self.fold_m2 = view_m2 if self.false_alarms and moving else None
         self.local: E.SetEstimate | None = None  # k|k, after correction

@@ -25,6 +25,20 @@ from setfleet.protocol.zenoh_bus import ZenohBus, ZenohOptions, run_key
 from setfleet.protocol.scenario import Scenario, ScenarioError, load_scenario
 
 
+def peak_rss_mb() -> float:
+    """This process's peak resident memory, in MB. From /proc (VmHWM) where there is
+    one: Linux carries ru_maxrss over exec, so a process spawned by a larger one (a
+    UAV by the supervisor) would report the supervisor's size as its own."""
+    try:
+        with open("/proc/self/status", "rb") as f:
+            for line in f:
+                if line.startswith(b"VmHWM:"):
+                    return int(line.split()[1]) / 1024  # kB
+    except (OSError, ValueError, IndexError):
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
 def add_common_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", required=True, help="a built-in scenario name or a TOML file")
     p.add_argument("--run-id", required=True, help="keys are setfleet/<ID>/...")
@@ -76,7 +90,7 @@ def main(prog: str, make_actor: Callable[[Scenario, argparse.Namespace], Actor],
                 "done": actor.done,
                 "wall_s": time.monotonic() - t0,
                 "startup_s": (bus.started_at - t0) if bus.started_at else None,
-                "max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+                "max_rss_mb": peak_rss_mb(),
                 **getattr(actor, "stats", lambda: {})(),
             }
             Path(args.stats).write_text(json.dumps(stats), encoding="utf-8")
