@@ -62,7 +62,7 @@ def _content_key(b: bytes, kind: int, where: str) -> bytes:
 
     Read here in Python rather than asked of GEOS after the parse: an estimate of a
     large fleet holds one or two small sets, and a dozen vectorised calls on them cost
-    more than the reading (24 UAVs: 0.45 -> 0.1 ms a message)."""
+    more than the reading (a 24-UAV estimate decodes in 0.14 ms, against 0.28)."""
     n = len(b)
 
     def count(at: int) -> int:

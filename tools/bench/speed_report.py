@@ -382,8 +382,9 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
     L.append("")
     L.append("With paper-moving's complete graph each UAV receives, decodes and fuses the estimate of every other "
              "UAV, so the work per step grows as the square of the fleet; with a ring, two neighbours each. "
-             "RSS is each process's peak resident set (Zenoh shared memory is off by default: each sender's pool was "
-             "mapped into every receiver).")
+             "RSS is each process's peak resident set, its own VmHWM (not ru_maxrss, which Linux carries over exec "
+             "from the spawning supervisor; Zenoh shared memory is off by default: each sender's pool was mapped into "
+             "every receiver).")
 
     # -- long run --
     if lr is not None:
