@@ -7,10 +7,11 @@ the same order), as the GeoJSON codec does. Both ways run in GEOS, many sets per
 
 :func:`decode_sets` is as strict as :func:`setfleet.protocol.geojson.decode_set`: it
 refuses, with a :class:`ProtocolError`, bytes that GEOS cannot parse, a geometry that
-is not polygonal, Z or M coordinates, trailing bytes (the length must be exactly what
-the geometry's rings and vertices take), an empty polygon (but for the empty set), a
-coordinate that is not finite, more than ``MAX_VERTICES`` vertices, and an invalid
-polygon.
+is not polygonal, Z or M coordinates, a part of a MultiPolygon whose header is not
+exactly a 2D little-endian Polygon's (GEOS would read a big-endian part, or flag bits
+in its type), trailing bytes (the length must be exactly what the geometry's rings and
+vertices take), an empty polygon (but for the empty set), a coordinate that is not
+finite, more than ``MAX_VERTICES`` vertices, and an invalid polygon.
 """
 
 from __future__ import annotations

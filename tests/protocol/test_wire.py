@@ -231,6 +231,10 @@ BOWTIE = wkb_polygon([(0, 0), (10, 10), (10, 0), (0, 10), (0, 0)])
     (b"", "little-endian ISO WKB"),
     (EMPTY_WKB + b"\x00", None),  # the empty set, with a byte more
     (b"\x01\x06\x00\x00\x00\x01\x00\x00\x00" + shapely.to_wkb(Polygon()), "empty polygon"),
+    # parts GEOS reads but the contract does not allow: big-endian, a flag bit in the type
+    (b"\x01\x06\x00\x00\x00\x01\x00\x00\x00" + shapely.to_wkb(box(0, 0, 1, 1), byte_order=0), "no 2D little-endian Polygon"),
+    (b"\x01\x06\x00\x00\x00\x01\x00\x00\x00\x01\x03\x00\x00\x02" + shapely.to_wkb(box(0, 0, 1, 1), byte_order=1)[5:],
+     "no 2D little-endian Polygon"),
 ])
 def test_bad_sets_are_refused_in_every_place(blob, why):
     refused(proto(undetected_wkb=blob).SerializeToString(), why)
