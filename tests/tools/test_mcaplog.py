@@ -2,16 +2,18 @@
 
 from __future__ import annotations
 
+import random
 import shutil
 
 import zstandard
 from mcap.reader import make_reader
-from mcap.records import Chunk
+from mcap.records import Chunk, Message
 from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
 
 from setfleet.protocol.scenario import load_scenario, with_overrides
 from setfleet.tools.runlog.audit import audit
-from setfleet.tools.runlog.mcaplog import COMPACT_LEVEL, compact, iter_messages, read_metadata
+from setfleet.tools.runlog.mcaplog import COMPACT_FAST_LEVEL, COMPACT_LEVEL, compact, iter_messages, read_metadata
 from setfleet.tools.runtime.inprocess import run_inprocess
 
 from helpers import per_step_chunks
@@ -54,3 +56,45 @@ def test_compaction_compresses_harder_than_the_library_default(tmp_path):
     assert len(raw) == chunk.uncompressed_size
     assert len(chunk.data) < 0.9 * len(zstandard.compress(raw, 3))
     assert len(chunk.data) <= len(zstandard.ZstdCompressor(level=COMPACT_LEVEL).compress(raw))
+
+
+def _chunk(path) -> tuple[bytes, bytes]:
+    """The one chunk of a compacted log: as stored, and its content."""
+    with open(path, "rb") as f:
+        chunk = next(r for r in StreamReader(f, skip_magic=False, emit_chunks=True).records if isinstance(r, Chunk))
+    return chunk.data, zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+
+
+def _messages(path) -> list[bytes]:
+    with open(path, "rb") as f:
+        return [r.data for r in StreamReader(f, skip_magic=False).records if isinstance(r, Message)]
+
+
+def test_compaction_saves_the_slow_level_for_messages_that_repeat_each_other(tmp_path):
+    """Level 17 is kept for messages that repeat each other (a static run's sets); messages
+    that do not (a large fleet's) take level 9, which level 17 would beat by a few per
+    cent at a small fraction of the speed. Two logs of 300 messages: each a copy of the
+    one before with a few bytes changed, and each all fresh bytes."""
+    rng = random.Random(7)
+    base = bytearray(rng.randbytes(4000))
+    logs = {}
+    for name in ("repeating", "fresh"):
+        path = logs[name] = tmp_path / f"{name}.mcap"
+        with open(path, "wb") as f:
+            w = Writer(f, compression=CompressionType.ZSTD, chunk_size=16 * 1024)
+            w.start(profile="", library="test")
+            ch = w.register_channel("t", "application/octet-stream", 0)
+            for i in range(300):
+                if name == "repeating":
+                    base[rng.randrange(len(base))] = rng.randrange(256)
+                    data = bytes(base)
+                else:
+                    data = rng.randbytes(4000)
+                w.add_message(ch, i, data, i, i)
+            w.finish()
+        sent = _messages(path)
+        compact(path)
+        assert _messages(path) == sent
+    for name, level in (("repeating", COMPACT_LEVEL), ("fresh", COMPACT_FAST_LEVEL)):
+        stored, raw = _chunk(logs[name])
+        assert stored == zstandard.ZstdCompressor(level=level).compress(raw), name

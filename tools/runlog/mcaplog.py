@@ -41,12 +41,20 @@ REJECTIONS_METADATA = "rejections"
 COMPACT_CHUNK_BYTES = 64 * 1024 * 1024
 # ... and compressed at this zstd level, not the library's 3: its longer matches find the
 # vertices that successive steps, an estimate and its fused message, and an imperfect
-# detector's layers repeat (paper-static, p 0.8, q 3, 150 steps: 1.20 -> 0.68 MB, with
-# q 0 0.30 -> 0.24 MB; 17 as small as 19 in 60 % of the time). Level 17 compresses about
-# 12 MB a second here, so past COMPACT_FAST_BYTES of messages (a large fleet's log, which
-# would keep its recorder up for minutes) a log takes ``COMPACT_FAST_LEVEL``.
+# detector's layers repeat (paper-static, p 0.8, q 3, 150 steps: 0.71 MB at level 9,
+# 0.61 at 17).
 COMPACT_LEVEL = 17
+# Level 17 pays only where the messages repeat each other that much. Elsewhere it finds
+# little more than level 9, at a rate that falls with the matches it finds: 12-15 MB of
+# messages a second on paper-static (37-44 x smaller at level 9, and 5-16 % smaller again
+# at 17), 6-8 on paper-moving (4 x, 2 % more), 1.8 on 24 UAVs of a 1.5 km town on a ring
+# (2.2 x, 4 % more: 52 MB of messages kept the recorder busy for 28 s after a 16 s run,
+# against 1 s at level 9). So a log whose messages come out of a quick level-3 pass less
+# than ``COMPACT_REPEATS`` x smaller, or that holds more than ``COMPACT_FAST_BYTES`` of
+# them, takes ``COMPACT_FAST_LEVEL``. The pass costs about 1 % of level 17's time, and the
+# choice depends on the content alone: the same run, the same log.
 COMPACT_FAST_LEVEL = 9
+COMPACT_REPEATS = 10.0
 COMPACT_FAST_BYTES = 256 * 1024 * 1024
 
 
@@ -61,12 +69,19 @@ class _Zstd:
         return self._c.compress(data)
 
 
-def _message_bytes(path: Path) -> int:
+def _level(path: Path) -> int:
+    """The zstd level for compacting this log (see ``COMPACT_REPEATS``)."""
+    size, packed = 0, 0
+    c = zstandard.ZstdCompressor(level=3).compressobj()
     with open(path, "rb") as f:
-        stats = make_reader(f).get_summary()
-    if stats is None:
-        return 0
-    return sum(c.uncompressed_size for c in stats.chunk_indexes)
+        for rec in StreamReader(f, skip_magic=False).records:
+            if isinstance(rec, Message):
+                size += len(rec.data)
+                if size > COMPACT_FAST_BYTES:
+                    return COMPACT_FAST_LEVEL
+                packed += len(c.compress(rec.data))
+    packed += len(c.flush())
+    return COMPACT_LEVEL if size >= COMPACT_REPEATS * packed else COMPACT_FAST_LEVEL
 
 
 def compact(path: str | Path) -> None:
@@ -76,7 +91,7 @@ def compact(path: str | Path) -> None:
     the old one only once complete (a crash meanwhile leaves the old one)."""
     path = Path(path)
     tmp = path.with_name(path.name + ".compacting")
-    level = COMPACT_LEVEL if _message_bytes(path) <= COMPACT_FAST_BYTES else COMPACT_FAST_LEVEL
+    level = _level(path)
     default = mcap.writer.zstandard
     with open(path, "rb") as src, open(tmp, "wb") as dst:
         mcap.writer.zstandard = _Zstd(level)
