@@ -4,7 +4,8 @@ At step k the UAV has its predicted sets k|k-1. It publishes its state, waits fo
 world's detections, corrects (eqs 8-11) and publishes its estimate; it waits for the
 step-k estimate of every live neighbour, passes each through the link model, fuses
 what is delivered (eqs 12-13) together with late estimates due now (predicted forward
-to k first), publishes the fused sets with Phi, FoV and plan, moves and predicts.
+to k first) and plans. It then publishes its state of step k + 1 (the world's step
+needs only that), the fused sets of step k with Phi, FoV and plan, and predicts.
 """
 
 from __future__ import annotations
@@ -293,9 +294,15 @@ class UavActor(Actor):
             self.reject(key, f"unexpected {type(msg).__name__}")
 
     # --- the step -----------------------------------------------------------------
+    def _state(self, k: int, pose: Pose) -> bytes:
+        return State(k, self.uav, pose.x, pose.y, self.scenario.uavs.altitude_m, pose.heading).encode()
+
     def _publish_state(self, out: Outbox) -> None:
-        z = self.scenario.uavs.altitude_m
-        out.publish(keys.state(self.uav), State(self.k, self.uav, self.pose.x, self.pose.y, z, self.pose.heading).encode())
+        out.publish(keys.state(self.uav), self._state(self.k, self.pose))
+        self._frozen_after_state()
+
+    def _frozen_after_state(self) -> None:
+        """A freeze of the fault plan starts once the state of its step is out."""
         if self.k in self.freeze_at:
             self.freeze_at.discard(self.k)
             self.paused = True
@@ -436,25 +443,32 @@ class UavActor(Actor):
             plan = self.planner.plan(ctx)
         self.plan = plan.positions
         phi = E.phi(fused, self.scenario.planner.alpha)
+        last, halts = k == self.scenario.steps - 1, self.kill_at == k + 1
+        if not (last or halts):
+            # The world waits for every UAV's next pose, and nothing else, to take its
+            # step: it goes first, so that the world steps while this UAV encodes its
+            # fused sets and predicts (paper-moving over Zenoh: see README, Speed).
+            u = self.scenario.uavs
+            nxt = step(self.pose, plan.turns[0], u.speed_mps, self.scenario.period_s, u.max_turn_rad)
+            out.publish(keys.state(self.uav), self._state(k + 1, nxt))
         with self._timed("encode_fused"):
             payload = self._estimate(Fused, fused, phi=phi, fov=self.fov, links=tuple(links)).encode()
         out.publish(keys.fused(self.uav), payload)
         self.inbox.pop(k, None)
-        if k == self.scenario.steps - 1:
+        if last:
             self.phase = "done"
             return
-        if self.kill_at == k + 1:
+        if halts:
             self.phase = "halted"
             return
-        u = self.scenario.uavs
-        self.pose = step(self.pose, plan.turns[0], u.speed_mps, self.scenario.period_s, u.max_turn_rad)
+        self.pose = nxt
         with self._timed("predict"):
             # Moving targets: grown without the buildings' holes, which the growth puts
             # back (it meets the free space), at a third of the vertices (agents/holes.py).
             self.sets = E.predict(H.fill(fused, self.holes) if self.motion.reach_m > 0 else fused, self.motion)
         self.k += 1
         self.phase = "detections"
-        self._publish_state(out)
+        self._frozen_after_state()
 
     def _catch_up(self, step: int, out: Outbox) -> None:
         self._resync(step + self.resync_lead, out)
