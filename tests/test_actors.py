@@ -264,8 +264,9 @@ def test_in_lockstep_a_uav_waits_out_a_neighbour_gone_unscheduled():
     u0.on_peer("uav/2", True, out)
     u0.on_message(keys.estimate(2), ests[2][0][1].encode(), out)
     sent = out.take()
-    assert [k for k, _ in sent] == [keys.fused(0), keys.state(0)]
-    assert {l.sender: l.status for l in sent[0][1].links} == {1: "delivered", 2: "delivered"}
+    # the next state first: the world steps while the UAV encodes its fused sets
+    assert [k for k, _ in sent] == [keys.state(0), keys.fused(0)]
+    assert {l.sender: l.status for l in sent[1][1].links} == {1: "delivered", 2: "delivered"}
 
 
 @pytest.mark.parametrize("at_step", [0, 1])
@@ -324,8 +325,8 @@ def test_a_lone_uav_corrects_fuses_and_moves_on_its_own_detections():
     assert key == keys.state(0) and (st.step, st.x, st.y, st.heading) == (0, x, y, h)
     u.on_message(keys.detections(0), detections_for(sc, 0), out)
     sent = out.take()
-    assert [k for k, _ in sent] == [keys.estimate(0), keys.fused(0), keys.state(0)]
-    est, fused, nxt = (m for _, m in sent)
+    assert [k for k, _ in sent] == [keys.estimate(0), keys.state(0), keys.fused(0)]
+    est, nxt, fused = (m for _, m in sent)
     assert isinstance(est, Estimate) and isinstance(fused, Fused) and est.step == fused.step == 0
     # no neighbour: the fused sets are its own, and Zbar lost what the camera saw; the
     # estimate carries them without the buildings' holes, which the fused sets keep
@@ -353,8 +354,8 @@ def test_a_uav_waits_for_its_neighbours_and_fusion_only_shrinks_its_sets():
     assert out.take() == []  # still waiting for UAV 2
     u0.on_message(keys.estimate(2), ests[2][0][1].encode(), out)
     sent = out.take()
-    assert [k for k, _ in sent] == [keys.fused(0), keys.state(0)]
-    fused = sent[0][1]
+    assert [k for k, _ in sent] == [keys.state(0), keys.fused(0)]
+    fused = sent[1][1]
     assert own.undetected.buffer(1e-6).covers(fused.undetected)  # fusion intersects: it never grows
     assert fused.undetected.area <= min(e[0][1].undetected.area for e in ests) + 1e-6
     assert {l.sender: l.status for l in fused.links} == {1: "delivered", 2: "delivered"}
