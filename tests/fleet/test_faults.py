@@ -10,6 +10,8 @@ import pytest
 from setfleet.tools.bench.faults import ROWS, run_row
 from setfleet.tools.runlog.logdiff import contents, differences
 
+from helpers import scenario_file, summary
+
 pytestmark = pytest.mark.slow  # real fleets of processes (or benches of them)
 
 STEPS = 40
@@ -47,3 +49,23 @@ def test_fault_row(row, tmp_path):
                             str(tmp_path / "inproc"), "--quiet", "--executor", "inprocess"], capture_output=True, text=True)
         assert r.returncode == 0, r.stderr
         assert differences(res.out / "log.mcap", tmp_path / "inproc" / "log.mcap") == []
+
+
+IMPERFECT_ROWS = [r for r in ROWS if r.name in ("drop 30%", "delay 3 steps", "kill uav 1 at step 15")]
+
+
+@pytest.mark.parametrize("row", IMPERFECT_ROWS, ids=[r.name for r in IMPERFECT_ROWS])
+def test_an_imperfect_detector_keeps_the_guarantee_under_faults(row, tmp_path):
+    """Issue 12 asks for no violation on every fault row too: a real fleet with a camera
+    that misses (p = 0.7, up to q = 3 times) and sees false alarms, under the row's fault."""
+    base = scenario_file(tmp_path, "paper-moving", **{"sensor.detection_probability": 0.7, "sensor.max_misses": 3,
+                                                      "sensor.false_alarm_rate": 0.05})
+    # 60 steps: with UAV 1 killed at step 15, 40 steps saw no target missed.
+    res = run_row(row, tmp_path / "run", str(base), 60, "lawnmower", timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert res.checks > 0 and res.violations == 0
+    d = summary(res.out)["detector"]
+    assert d["false_alarms_made"] > 0 and d["phantoms_confirmed"] == 0 and d["checks_beyond_max_misses"] == 0
+    c = contents(res.out / "log.mcap")
+    misses = [t["misses"] for (key, _), msgs in c.items() if key == "world/truth" for m in msgs for t in m["targets"]]
+    assert max(misses) > 0, "the camera never missed: the row tests nothing of issue 12"
