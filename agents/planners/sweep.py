@@ -40,7 +40,10 @@ Moving targets: a front
     neighbouring lanes loop in opposite senses, so that both fly over their common edge
     at the same time and in the same direction (one sense for all: the front never
     held), and every lane rides the same front, so that loops keep the same length and
-    stay in phase. When a lane is clear its UAV pursues what is left elsewhere. A lane
+    stay in phase. A neighbour's estimate that does not come (a dropped link) would put
+    one loop a step out whenever the front jumps, and the fleet lost the front at 5 %
+    drops: the view that neighbour would have taken flying straight on is guessed at
+    the front first (:meth:`_front`). When a lane is clear its UAV pursues what is left elsewhere. A lane
     wider than two footprints cannot be held this way (3 UAVs on 500 m), nor ground no
     straight sees; the front then holds where it can.
 
@@ -84,7 +87,7 @@ import math
 
 import numpy as np
 
-from setfleet.agents.dynamics import Pose, turn_towards
+from setfleet.agents.dynamics import Pose, step, turn_towards
 from setfleet.agents.planners.base import Plan, PlanContext, Planner, rollout
 from setfleet.agents.planners.views import T0_S, VIEW_SPACING_M, Views
 from setfleet.agents.raster import Grid, FovRaster
@@ -304,13 +307,39 @@ class SweepPlanner(Planner):
         self.up_u, self.down_u = cu - self.sense * self.lat / 2, cu + self.sense * self.lat / 2
         self.phase, self.phase_step = "up", 0
 
-    def _front(self, zbar: np.ndarray) -> float | None:
+    def _front(self, zbar: np.ndarray, ctx: PlanContext) -> float | None:
         """The fleet's front: the lowest v of Zbar anywhere, None once this lane is
         clear. Every lane rides the same front, so the loops of neighbouring lanes keep
         the same length and stay in phase over their common edges (a front per lane, or
-        one per kind of straight, let them drift apart and measured worse)."""
+        one per kind of straight, let them drift apart and measured worse).
+
+        A neighbour whose estimates of the last steps have not come (a dropped link) has
+        taken views since that this UAV's Zbar does not show, and at the front they are
+        what matters: the lowest Zbar is most often the bottom of the tongue that the
+        down straights clear together, and the front jumps a loop's worth at the step
+        they do. A UAV that misses one of those views rides the old bottom a step longer,
+        ends its loop a step after its neighbours and stays out of step with them for
+        good. So the front is read from Zbar less the view each late neighbour would have
+        taken flying straight on from the last pose it sent: a guess, which only steers
+        (the estimator never sees it; the sets stay outer). With every link up there is
+        no late neighbour and the front is what it was (docs/quality/README.md, *A late
+        neighbour's view*).
+        """
         if not (zbar & self.in_lane).any():
             return None
+        late = [n for n in ctx.neighbours if n.uav != self.uav and 0 < ctx.step - n.step <= STALE_STEPS]
+        if late:
+            guessed = zbar.copy()
+            u = self.scenario.uavs
+            for n in sorted(late, key=lambda n: n.uav):
+                p = n.pose
+                for _ in range(ctx.step - n.step):
+                    p = step(p, 0.0, u.speed_mps, self.period, u.max_turn_rad)
+                    w = self.fovs.visible(p.x, p.y, p.heading)
+                    if not w.empty:
+                        guessed[w.r0 : w.r1, w.c0 : w.c1] &= ~w.mask
+            if guessed.any():  # a guess that clears everything is no front
+                zbar = guessed
         return float(self.cell_v[zbar].min())
 
     def _ride(self, pose: Pose, front: float) -> float:
@@ -385,7 +414,7 @@ class SweepPlanner(Planner):
 
     def plan(self, ctx: PlanContext) -> Plan:
         zbar = self.grid.rasterise(ctx.sets.undetected) if not ctx.sets.undetected.is_empty else np.zeros((self.grid.rows, self.grid.cols), dtype=bool)
-        turn = None
+        turn = front = None
         self.tracking = None
         if self.moving and not self.holds:
             goal = self._track(ctx)
@@ -393,7 +422,7 @@ class SweepPlanner(Planner):
                 self.mode = "track"
                 turn = turn_towards(ctx.pose, *goal)
         if self.moving:
-            front = self._front(zbar) if turn is None else None
+            front = self._front(zbar, ctx) if turn is None else None
             if front is not None:
                 self.mode = "front"
                 turn = self._ride(ctx.pose, front)
@@ -409,5 +438,5 @@ class SweepPlanner(Planner):
             else:
                 self.goal, gx, gy = mine
                 turn = turn_towards(ctx.pose, gx, gy)
-        self.last = {"mode": self.mode, "pass": self.pass_index, "goal": self.goal, "tracking": self.tracking}
+        self.last = {"mode": self.mode, "pass": self.pass_index, "goal": self.goal, "tracking": self.tracking, "front": front}
         return rollout(ctx.pose, (turn,), self.scenario)

@@ -96,6 +96,48 @@ def test_the_same_inputs_give_the_same_plan():
     assert plans[0] == plans[1]
 
 
+def test_the_front_leaves_out_what_a_late_neighbour_would_have_seen_flying_straight_on():
+    """A neighbour whose estimate of this step is missing (a dropped link) has cleared
+    ground that this UAV's Zbar still holds: at the front, the bottom of a tongue that
+    the down straights clear together. The front is read from Zbar less the view that
+    the late neighbour would have taken flying straight on from the last pose it sent;
+    a neighbour on time, and ground beyond that view, count as they are."""
+    sc = field(4, speed=4.0)
+    band = box(0.0, 160.0, 500.0, 500.0)
+    # UAV 3 (lane 375-500 m) flies south at y = 140: straight on, its view of step 10 is
+    # centred at y = 125 and sees y 84-166.
+    uav3 = Pose(437.5, 140.0, -math.pi / 2)
+
+    def front(step_of_3: int, zbar) -> float:
+        p = SweepPlanner(sc, 0)
+        p.plan(PlanContext(0, 10, Pose(62.5, 150.0, math.pi / 2), SetEstimate({}, zbar), (Neighbour(3, uav3, (), step_of_3),),
+                           sc, SensorModel.from_scenario(sc)))
+        assert p.mode == "front"
+        return p.last["front"]
+
+    tongue = unary_union([band, box(420.0, 100.0, 455.0, 300.0)])
+    assert front(10, tongue) == pytest.approx(100.0, abs=4.0)  # on time: its view is in Zbar already
+    assert front(9, tongue) == pytest.approx(160.0, abs=4.0)  # late: its view of step 10 took the tongue's bottom
+    deep = unary_union([band, box(420.0, 40.0, 455.0, 300.0)])
+    assert front(9, deep) == pytest.approx(40.0, abs=4.0)  # below that view: still the front
+    assert front(9, unary_union([band, box(20.0, 100.0, 55.0, 300.0)])) == pytest.approx(100.0, abs=4.0)  # elsewhere
+
+
+def test_a_fleet_holds_its_front_through_dropped_links(tmp_path):
+    """With 20 % of the links dropped, the fleet empties Zbar within a few steps of
+    when it does with every link up (the loops stay in step: a late neighbour's view is
+    guessed at the front), and the guarantee holds."""
+    runs = {}
+    for drop in (0.0, 0.2):
+        doc = copy.deepcopy(field(4, width=400.0, height=400.0, speed=3.0, steps=200).data)
+        doc["faults"] = {"drop_probability": drop}
+        res = run_inprocess(from_dict(doc), tmp_path / str(drop))
+        rep = audit(res.log_path)
+        assert rep.ok and not rep.violations
+        runs[drop] = next((k for k, a in enumerate(rep.undetected_area) if a == 0.0), None)
+    assert runs[0.0] is not None and runs[0.2] is not None and runs[0.2] <= runs[0.0] + 5
+
+
 def test_view_candidates_and_detour_lattice_are_the_brute_force_ones():
     """The fast paths (a disk of offsets as one run per row, the detour's lattice around
     the UAV, the windows of many squares at once) choose exactly what the plain loops did."""
