@@ -42,8 +42,8 @@ Moving targets: a front
     held), and every lane rides the same front, so that loops keep the same length and
     stay in phase. A neighbour's estimate that does not come (a dropped link) would put
     one loop a step out whenever the front jumps, and the fleet lost the front at 5 %
-    drops: the view that neighbour would have taken flying straight on is guessed at
-    the front first (:meth:`_front`). When a lane is clear its UAV pursues what is left elsewhere. A lane
+    drops: each UAV announces its racetrack's next steps, and the views a late
+    neighbour took there are guessed at the front first (:meth:`_front`). When a lane is clear its UAV pursues what is left elsewhere. A lane
     wider than two footprints cannot be held this way (3 UAVs on 500 m), nor ground no
     straight sees; the front then holds where it can.
 
@@ -105,6 +105,7 @@ TOP_MARGIN_M = 5.0  # at the far edge the racetrack rides this far past the last
 TRACK_LOOKAHEAD_M = 20.0  # pure pursuit on a racetrack's straight
 HEADING_TOL = 0.3  # a U-turn starts once the heading is this close to the straight's
 TRACKERS = 2  # lanes too wide to hold: at most this many UAVs track (1 measured slightly worse)
+PLAN_AHEAD_STEPS = 3  # on the front, the steps of the racetrack a UAV announces (4 measured the same)
 TENTATIVE_TRACK_M2 = 5000.0  # ... tentative targets first while their set is this small (about a view's disk)
 
 
@@ -319,9 +320,10 @@ class SweepPlanner(Planner):
         down straights clear together, and the front jumps a loop's worth at the step
         they do. A UAV that misses one of those views rides the old bottom a step longer,
         ends its loop a step after its neighbours and stays out of step with them for
-        good. So the front is read from Zbar less the view each late neighbour would have
-        taken flying straight on from the last pose it sent: a guess, which only steers
-        (the estimator never sees it; the sets stay outer). With every link up there is
+        good. So the front is read from Zbar less the views each late neighbour took as
+        far as one can guess: where it announced it would be (the next steps of its
+        racetrack, :meth:`_ride_ahead`), and past them flying straight on. The guess only
+        steers (the estimator never sees it; the sets stay outer). With every link up there is
         no late neighbour and the front is what it was (docs/quality/README.md, *A late
         neighbour's view*).
         """
@@ -330,11 +332,14 @@ class SweepPlanner(Planner):
         late = [n for n in ctx.neighbours if n.uav != self.uav and 0 < ctx.step - n.step <= STALE_STEPS]
         if late:
             guessed = zbar.copy()
-            u = self.scenario.uavs
             for n in sorted(late, key=lambda n: n.uav):
                 p = n.pose
-                for _ in range(ctx.step - n.step):
-                    p = step(p, 0.0, u.speed_mps, self.period, u.max_turn_rad)
+                for i in range(1, ctx.step - n.step + 1):
+                    if i < len(n.plan):  # where it said it would be
+                        x, y = n.plan[i]
+                        p = Pose(x, y, math.atan2(y - p.y, x - p.x))
+                    else:
+                        p = step(p, 0.0, self.speed, self.period, self.max_turn)
                     w = self.fovs.visible(p.x, p.y, p.heading)
                     if not w.empty:
                         guessed[w.r0 : w.r1, w.c0 : w.c1] &= ~w.mask
@@ -368,6 +373,20 @@ class SweepPlanner(Planner):
             self.phase, self.phase_step = "bottom", 0
             return right * step_turn
         return turn_towards(pose, *self.to_world(self.down_u, min(pv, v_top) - TRACK_LOOKAHEAD_M))
+
+    def _ride_ahead(self, pose: Pose, turn: float, front: float) -> list[float]:
+        """The racetrack's turns after ``turn``, up to ``PLAN_AHEAD_STEPS`` in all, with
+        the front held where it is: the plan a UAV announces, from which a neighbour that
+        misses its next estimates guesses the views it took (:meth:`_front`). The
+        racetrack's own state is left as it was."""
+        saved = (self.phase, self.phase_step)
+        turns, p = [], step(pose, turn, self.speed, self.period, self.max_turn)
+        for _ in range(PLAN_AHEAD_STEPS - 1):
+            t = self._ride(p, front)
+            turns.append(t)
+            p = step(p, t, self.speed, self.period, self.max_turn)
+        self.phase, self.phase_step = saved
+        return turns
 
     def _dir_to_frame(self, heading: float) -> tuple[float, float]:
         return self.to_frame(math.cos(heading), math.sin(heading))
@@ -439,4 +458,6 @@ class SweepPlanner(Planner):
                 self.goal, gx, gy = mine
                 turn = turn_towards(ctx.pose, gx, gy)
         self.last = {"mode": self.mode, "pass": self.pass_index, "goal": self.goal, "tracking": self.tracking, "front": front}
+        if self.mode == "front":
+            return rollout(ctx.pose, (turn, *self._ride_ahead(ctx.pose, turn, front)), self.scenario)
         return rollout(ctx.pose, (turn,), self.scenario)

@@ -14,11 +14,11 @@ import pytest
 from shapely.geometry import MultiPolygon, Point, box
 from shapely.ops import unary_union
 
-from setfleet.agents.dynamics import Pose
+from setfleet.agents.dynamics import Pose, step
 from setfleet.agents.estimator import SetEstimate
 from setfleet.agents.planners import make_planner
 from setfleet.agents.planners.base import Neighbour, PlanContext
-from setfleet.agents.planners.sweep import SweepPlanner
+from setfleet.agents.planners.sweep import PLAN_AHEAD_STEPS, SweepPlanner
 from setfleet.tools.runlog.audit import audit
 from setfleet.tools.runtime.inprocess import run_inprocess
 from setfleet.protocol.scenario import from_dict, load_scenario
@@ -121,6 +121,37 @@ def test_the_front_leaves_out_what_a_late_neighbour_would_have_seen_flying_strai
     deep = unary_union([band, box(420.0, 40.0, 455.0, 300.0)])
     assert front(9, deep) == pytest.approx(40.0, abs=4.0)  # below that view: still the front
     assert front(9, unary_union([band, box(20.0, 100.0, 55.0, 300.0)])) == pytest.approx(100.0, abs=4.0)  # elsewhere
+
+    # A neighbour that announced where it will be (its racetrack's next steps) is taken
+    # there, not straight on: UAV 3 said it turns east, so the tongue stays.
+    def front_planned(plan) -> float:
+        p = SweepPlanner(sc, 0)
+        nb = (Neighbour(3, uav3, plan, 9),)
+        p.plan(PlanContext(0, 10, Pose(62.5, 150.0, math.pi / 2), SetEstimate({}, tongue), nb, sc, SensorModel.from_scenario(sc)))
+        return p.last["front"]
+
+    assert front_planned(((437.5, 140.0), (437.5, 125.0))) == pytest.approx(160.0, abs=4.0)
+    assert front_planned(((437.5, 140.0), (490.0, 140.0))) == pytest.approx(100.0, abs=4.0)
+
+
+def test_on_the_front_a_uav_announces_the_racetrack_it_will_fly():
+    """What the neighbours take a late UAV's views from: the next steps of its racetrack,
+    which it then flies while the front stands still (here into the top U-turn)."""
+    sc = field(4, speed=4.0)
+    u = sc.uavs
+    zbar = box(0.0, 200.0, 500.0, 500.0)
+    p = SweepPlanner(sc, 1)
+    pose = Pose(p.up_u, 235.0, math.pi / 2)
+    first = p.plan(ctx(sc, 1, pose, zbar, 0))
+    assert p.mode == "front" and len(first.positions) == PLAN_AHEAD_STEPS
+    assert any(abs(t) > 0.1 for t in first.turns)  # the U-turn starts within them
+    flown, plan = [], first
+    for k in range(PLAN_AHEAD_STEPS):
+        if k:
+            plan = p.plan(ctx(sc, 1, pose, zbar, k))
+        pose = step(pose, plan.turns[0], u.speed_mps, sc.period_s, u.max_turn_rad)
+        flown.append((pose.x, pose.y))
+    assert np.allclose(flown, first.positions)
 
 
 def test_a_fleet_holds_its_front_through_dropped_links(tmp_path):
