@@ -43,7 +43,8 @@ Moving targets: a front
     stay in phase. A neighbour's estimate that does not come (a dropped link) would put
     one loop a step out whenever the front jumps, and the fleet lost the front at 5 %
     drops: each UAV announces its racetrack's next steps, and the views a late
-    neighbour took there are guessed at the front first (:meth:`_front`). When a lane is clear its UAV pursues what is left elsewhere. A lane
+    neighbour took there are guessed at the front first; and on a graph limited by
+    range the lanes heard of only through others are left out of it (:meth:`_front`). When a lane is clear its UAV pursues what is left elsewhere. A lane
     wider than two footprints cannot be held this way (3 UAVs on 500 m), nor ground no
     straight sees; the front then holds where it can.
 
@@ -177,6 +178,7 @@ class SweepPlanner(Planner):
         k = self.lane_index = self.lane_of[self.uav]
         self.lane = (self.u_lo + k * width, self.u_lo + (k + 1) * width)
         self.in_lane = (self.cell_u >= self.lane[0]) & (self.cell_u < self.lane[1])
+        self.cell_lane = np.clip(((self.cell_u - self.u_lo) // width).astype(int), 0, n - 1)
 
     # --- static: the passes --------------------------------------------------------------
     def _passes(self) -> list[tuple[float, int]]:
@@ -312,7 +314,13 @@ class SweepPlanner(Planner):
         """The fleet's front: the lowest v of Zbar anywhere, None once this lane is
         clear. Every lane rides the same front, so the loops of neighbouring lanes keep
         the same length and stay in phase over their common edges (a front per lane, or
-        one per kind of straight, let them drift apart and measured worse).
+        one per kind of straight, let them drift apart and measured worse). The lanes
+        are those of the team, the UAVs this one hears (:meth:`_team`): on a graph
+        limited by range, a lane heard of only through others holds Zbar that is hops
+        old here, regrown and without the jumps of its last loops, and the fleet's
+        minimum over it pulled every loop low and out of step; without it the fleet
+        flies as on the complete graph (docs/quality/README.md, *Lanes heard of only
+        through others*).
 
         A neighbour whose estimates of the last steps have not come (a dropped link) has
         taken views since that this UAV's Zbar does not show, and at the front they are
@@ -329,6 +337,9 @@ class SweepPlanner(Planner):
         """
         if not (zbar & self.in_lane).any():
             return None
+        team = {u for u, _ in self._team(ctx)}
+        if len(team) < len(self.lane_of):  # lanes this UAV hears of only through others: left out
+            zbar = zbar & np.isin(self.cell_lane, sorted(self.lane_of[u] for u in team if u in self.lane_of))
         late = [n for n in ctx.neighbours if n.uav != self.uav and 0 < ctx.step - n.step <= STALE_STEPS]
         if late:
             guessed = zbar.copy()

@@ -121,6 +121,12 @@ def test_the_front_leaves_out_what_a_late_neighbour_would_have_seen_flying_strai
     deep = unary_union([band, box(420.0, 40.0, 455.0, 300.0)])
     assert front(9, deep) == pytest.approx(40.0, abs=4.0)  # below that view: still the front
     assert front(9, unary_union([band, box(20.0, 100.0, 55.0, 300.0)])) == pytest.approx(100.0, abs=4.0)  # elsewhere
+    # A lane this UAV hears of only through others (no estimate from UAV 3 at all): its
+    # Zbar here is hops old, and left out of the front.
+    p = SweepPlanner(sc, 0)
+    nb = (Neighbour(1, Pose(187.5, 150.0, math.pi / 2), (), 10),)
+    p.plan(PlanContext(0, 10, Pose(62.5, 150.0, math.pi / 2), SetEstimate({}, deep), nb, sc, SensorModel.from_scenario(sc)))
+    assert p.last["front"] == pytest.approx(160.0, abs=4.0)
 
     # A neighbour that announced where it will be (its racetrack's next steps) is taken
     # there, not straight on: UAV 3 said it turns east, so the tongue stays.
@@ -154,19 +160,23 @@ def test_on_the_front_a_uav_announces_the_racetrack_it_will_fly():
     assert np.allclose(flown, first.positions)
 
 
-def test_a_fleet_holds_its_front_through_dropped_links(tmp_path):
-    """With 20 % of the links dropped, the fleet empties Zbar within a few steps of
-    when it does with every link up (the loops stay in step: a late neighbour's view is
-    guessed at the front), and the guarantee holds."""
+def test_a_fleet_holds_its_front_through_dropped_links_and_on_a_limited_ring(tmp_path):
+    """With 20 % of the links dropped, or on a ring limited to 250 m (each UAV hears the
+    next lane's only), the fleet empties Zbar within a few steps of when it does on the
+    complete graph: the loops stay in step (a late neighbour's views are guessed, and
+    lanes heard of only through others are left out of the front), and the guarantee
+    holds. Before, 119 and 157 steps against 101."""
     runs = {}
-    for drop in (0.0, 0.2):
+    for name, change in (("complete", {}), ("drop", {"faults": {"drop_probability": 0.2}}),
+                         ("ring", {"comms": {"graph": "ring", "range_m": 250.0}})):
         doc = copy.deepcopy(field(4, width=400.0, height=400.0, speed=3.0, steps=200).data)
-        doc["faults"] = {"drop_probability": drop}
-        res = run_inprocess(from_dict(doc), tmp_path / str(drop))
+        doc.update(change)
+        res = run_inprocess(from_dict(doc), tmp_path / name)
         rep = audit(res.log_path)
         assert rep.ok and not rep.violations
-        runs[drop] = next((k for k, a in enumerate(rep.undetected_area) if a == 0.0), None)
-    assert runs[0.0] is not None and runs[0.2] is not None and runs[0.2] <= runs[0.0] + 5
+        runs[name] = next((k for k, a in enumerate(rep.undetected_area) if a == 0.0), None)
+    assert None not in runs.values()
+    assert runs["drop"] <= runs["complete"] + 5 and runs["ring"] <= runs["complete"] + 5
 
 
 def test_view_candidates_and_detour_lattice_are_the_brute_force_ones():
