@@ -44,9 +44,10 @@ Moving targets: a front
     one loop a step out whenever the front jumps, and the fleet lost the front at 5 %
     drops: each UAV announces its racetrack's next steps, and the views a late
     neighbour took there are guessed at the front first; and on a graph limited by
-    range the lanes heard of only through others are left out of it (:meth:`_front`). When a lane is clear its UAV pursues what is left elsewhere. A lane
-    wider than two footprints cannot be held this way (3 UAVs on 500 m), nor ground no
-    straight sees; the front then holds where it can.
+    range the lanes heard of only through others are left out of it (:meth:`_front`).
+    When a lane is clear its UAV pursues what is left elsewhere. A lane wider than two
+    footprints cannot be held this way (3 UAVs on 500 m), nor ground no straight sees;
+    the front then holds where it can.
 
 Moving targets, lanes too wide to hold: trackers
     Where the racetracks cannot span their lanes (``holds`` false: 3 UAVs on the paper's
@@ -330,10 +331,10 @@ class SweepPlanner(Planner):
         ends its loop a step after its neighbours and stays out of step with them for
         good. So the front is read from Zbar less the views each late neighbour took as
         far as one can guess: where it announced it would be (the next steps of its
-        racetrack, :meth:`_ride_ahead`), and past them flying straight on. The guess only
-        steers (the estimator never sees it; the sets stay outer). With every link up there is
-        no late neighbour and the front is what it was (docs/quality/README.md, *A late
-        neighbour's view*).
+        racetrack, :meth:`_ride_ahead`), and past them flying straight on. The guess
+        only steers (the estimator never sees it; the sets stay outer). With every link
+        up no neighbour is late, and the front is what it was (docs/quality/README.md,
+        *A late neighbour's view*).
         """
         if not (zbar & self.in_lane).any():
             return None
@@ -343,7 +344,7 @@ class SweepPlanner(Planner):
         late = [n for n in ctx.neighbours if n.uav != self.uav and 0 < ctx.step - n.step <= STALE_STEPS]
         if late:
             guessed = zbar.copy()
-            for n in sorted(late, key=lambda n: n.uav):
+            for n in late:  # the order does not matter: each takes its views out
                 p = n.pose
                 for i in range(1, ctx.step - n.step + 1):
                     if i < len(n.plan):  # where it said it would be

@@ -96,21 +96,23 @@ def test_the_same_inputs_give_the_same_plan():
     assert plans[0] == plans[1]
 
 
-def test_the_front_leaves_out_what_a_late_neighbour_would_have_seen_flying_straight_on():
+def test_the_front_takes_out_what_a_late_neighbour_saw_and_leaves_out_lanes_not_heard():
     """A neighbour whose estimate of this step is missing (a dropped link) has cleared
     ground that this UAV's Zbar still holds: at the front, the bottom of a tongue that
     the down straights clear together. The front is read from Zbar less the view that
-    the late neighbour would have taken flying straight on from the last pose it sent;
-    a neighbour on time, and ground beyond that view, count as they are."""
+    the late neighbour took where its plan said, or flying straight on from the last
+    pose it sent; a neighbour on time, and ground beyond that view, count as they are.
+    A lane heard of only through others is left out."""
     sc = field(4, speed=4.0)
     band = box(0.0, 160.0, 500.0, 500.0)
     # UAV 3 (lane 375-500 m) flies south at y = 140: straight on, its view of step 10 is
     # centred at y = 125 and sees y 84-166.
     uav3 = Pose(437.5, 140.0, -math.pi / 2)
+    on_time = (Neighbour(1, Pose(187.5, 150.0, math.pi / 2), (), 10), Neighbour(2, Pose(312.5, 150.0, math.pi / 2), (), 10))
 
-    def front(step_of_3: int, zbar) -> float:
+    def front(step_of_3: int, zbar, plan=()) -> float:
         p = SweepPlanner(sc, 0)
-        p.plan(PlanContext(0, 10, Pose(62.5, 150.0, math.pi / 2), SetEstimate({}, zbar), (Neighbour(3, uav3, (), step_of_3),),
+        p.plan(PlanContext(0, 10, Pose(62.5, 150.0, math.pi / 2), SetEstimate({}, zbar), (*on_time, Neighbour(3, uav3, plan, step_of_3)),
                            sc, SensorModel.from_scenario(sc)))
         assert p.mode == "front"
         return p.last["front"]
@@ -124,20 +126,13 @@ def test_the_front_leaves_out_what_a_late_neighbour_would_have_seen_flying_strai
     # A lane this UAV hears of only through others (no estimate from UAV 3 at all): its
     # Zbar here is hops old, and left out of the front.
     p = SweepPlanner(sc, 0)
-    nb = (Neighbour(1, Pose(187.5, 150.0, math.pi / 2), (), 10),)
-    p.plan(PlanContext(0, 10, Pose(62.5, 150.0, math.pi / 2), SetEstimate({}, deep), nb, sc, SensorModel.from_scenario(sc)))
+    p.plan(PlanContext(0, 10, Pose(62.5, 150.0, math.pi / 2), SetEstimate({}, deep), on_time[:1], sc, SensorModel.from_scenario(sc)))
     assert p.last["front"] == pytest.approx(160.0, abs=4.0)
 
     # A neighbour that announced where it will be (its racetrack's next steps) is taken
     # there, not straight on: UAV 3 said it turns east, so the tongue stays.
-    def front_planned(plan) -> float:
-        p = SweepPlanner(sc, 0)
-        nb = (Neighbour(3, uav3, plan, 9),)
-        p.plan(PlanContext(0, 10, Pose(62.5, 150.0, math.pi / 2), SetEstimate({}, tongue), nb, sc, SensorModel.from_scenario(sc)))
-        return p.last["front"]
-
-    assert front_planned(((437.5, 140.0), (437.5, 125.0))) == pytest.approx(160.0, abs=4.0)
-    assert front_planned(((437.5, 140.0), (490.0, 140.0))) == pytest.approx(100.0, abs=4.0)
+    assert front(9, tongue, ((437.5, 140.0), (437.5, 125.0))) == pytest.approx(160.0, abs=4.0)
+    assert front(9, tongue, ((437.5, 140.0), (490.0, 140.0))) == pytest.approx(100.0, abs=4.0)
 
 
 def test_on_the_front_a_uav_announces_the_racetrack_it_will_fly():
