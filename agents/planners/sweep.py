@@ -338,10 +338,11 @@ class SweepPlanner(Planner):
         """
         if not (zbar & self.in_lane).any():
             return None
-        team = {u for u, _ in self._team(ctx)}
-        if len(team) < len(self.lane_of):  # lanes this UAV hears of only through others: left out
-            zbar = zbar & np.isin(self.cell_lane, sorted(self.lane_of[u] for u in team if u in self.lane_of))
-        late = [n for n in ctx.neighbours if n.uav != self.uav and 0 < ctx.step - n.step <= STALE_STEPS]
+        heard = [n for n in ctx.neighbours if n.uav != self.uav and ctx.step - n.step <= STALE_STEPS]  # the team
+        lanes = {self.lane_index} | {self.lane_of[n.uav] for n in heard if n.uav in self.lane_of}
+        if len(lanes) < len(self.lane_of):  # lanes this UAV hears of only through others: left out
+            zbar = zbar & np.isin(self.cell_lane, sorted(lanes))
+        late = [n for n in heard if n.step < ctx.step]
         if late:
             guessed = zbar.copy()
             for n in late:  # the order does not matter: each takes its views out
