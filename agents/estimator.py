@@ -342,7 +342,21 @@ def _fuse_layered(own: SetEstimate, received: list[SetEstimate]) -> SetEstimate:
     return _assemble(families, zbar, own, tentative, proven)
 
 
-def fold(est: SetEstimate, alpha: float, min_area: float) -> SetEstimate:
+EARLY_FOLD_FRAC = 0.01  # an early fold may add at most this share of the set's area to any C_m of Zbar
+
+
+def refutable_area(footprint: BaseGeometry, q: int, move_m: float) -> float:
+    """The largest set area one pass can still refute (``fold``'s ``early_area``): q + 1
+    views must each hold all of the set, and the camera moves ``move_m`` between views,
+    so the set must be shorter than the footprint (``footprint`` at heading 0: along
+    track is x) less q of those moves. The footprint's area at q = 0; a fifth of it at
+    q = 3 on the paper's camera (82.8 m less 3 x 15 m); never less than a sixteenth."""
+    x0, _, x1, _ = footprint.bounds
+    shrink = max(1.0 - q * move_m / (x1 - x0), 0.25)
+    return footprint.area * shrink * shrink
+
+
+def fold(est: SetEstimate, alpha: float, min_area: float, early_area: float | None = None) -> SetEstimate:
     r"""Give up tentative targets that cost more than they hold: each goes back into Zbar.
 
     A tentative target j whose set C_q has grown past ``min_area`` (with moving targets
@@ -363,11 +377,23 @@ def fold(est: SetEstimate, alpha: float, min_area: float) -> SetEstimate:
     a neighbour that still has j brings it back with its Z_j, met with this Zbar: both
     hold j. Seen again, j is a new tentative target, cut from a Zbar that holds it.
     Static targets' sets never grow past their box, so nothing is folded there.
+
+    ``early_area`` (below ``min_area``) folds sooner a set that Zbar already holds: one
+    past ``early_area`` folds, under the same rule, only if joining it adds at most
+    ``EARLY_FOLD_FRAC`` of its area to every C_m of Zbar. With q > 0 a set must lie in
+    q + 1 views to be refuted, and one pass of a moving camera holds a set in that many
+    views only while it is shorter than the footprint by q moves, so past that size the
+    set would wait in D until it outgrew a footprint, with its q layers, in Phi and in
+    every message. The condition keeps what made folding cheap: where part of the set
+    lies on ground the fleet has cleared, joining it would put an island of Zbar behind
+    the front in some C_m, and the set waits for ``min_area`` as before. Sound for the
+    same reason as any fold.
     """
     if not est.tentative:
         return est
     q = est.q
-    big = sorted((z.area, j) for j, z in est.targets.items() if j in est.tentative and z.area > min_area)
+    lo = min_area if early_area is None else min(early_area, min_area)
+    big = sorted((z.area, j) for j, z in est.targets.items() if j in est.tentative and z.area > lo)
     if not big:
         return est
     n = len(est.targets)
@@ -376,7 +402,10 @@ def fold(est: SetEstimate, alpha: float, min_area: float) -> SetEstimate:
     folded = []
     for area, j in reversed(big):  # the largest first: the one worth most
         u = G.union([top, est.targets[j]])
-        if alpha * (u.area - top_area) > area / n:
+        added = u.area - top_area
+        if alpha * added > area / n:
+            continue
+        if area <= min_area and not _held(zbar, est.family(j, q), added, EARLY_FOLD_FRAC * area):
             continue
         folded.append(j)
         top, top_area = u, u.area
@@ -387,6 +416,14 @@ def fold(est: SetEstimate, alpha: float, min_area: float) -> SetEstimate:
     families = {j: est.family(j, q) for j in est.targets if j not in folded}
     tentative = {j: v for j, v in est.tentative.items() if j not in folded}
     return _assemble(families, zbar, est, tentative, est.proven_false)
+
+
+def _held(zbar: tuple[BaseGeometry, ...], fam: tuple[BaseGeometry, ...], added_top: float, most: float) -> bool:
+    """Whether joining the family ``fam`` to Zbar's adds at most ``most`` m2 to each C_m
+    (``added_top``: what it adds to C_q, known already)."""
+    if added_top > most:
+        return False
+    return all(G.union([z, f]).area - z.area <= most for z, f in zip(zbar[:-1], fam[:-1]))
 
 
 def phi(est: SetEstimate, alpha: float) -> float:

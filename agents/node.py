@@ -80,9 +80,14 @@ class UavActor(Actor):
         self.false_alarms = sensor.false_alarm_rate > 0
         self.sets = E.initial(self.free, self.max_misses, self.false_alarms)  # predicted k|k-1
         # With moving targets, a tentative target whose set has outgrown a footprint goes
-        # back into Zbar when that costs Phi less than the set (estimator.fold).
+        # back into Zbar when that costs Phi less than the set, and one that one pass can
+        # no longer refute (q > 0) when Zbar already holds it (estimator.fold).
         view_m2 = self.sensor.footprint(0.0, 0.0, scenario.uavs.altitude_m, 0.0).area
         self.fold_m2 = view_m2 if self.false_alarms and moving else None
+        u = scenario.uavs
+        fp = self.sensor.footprint(0.0, 0.0, u.altitude_m, 0.0)
+        move = u.speed_mps * scenario.period_s
+        self.fold_early_m2 = E.refutable_area(fp, self.max_misses, move) if self.fold_m2 is not None else None
         self.local: E.SetEstimate | None = None  # k|k, after correction
         # What goes on the wire and into fusion: the local sets without the free space's
         # holes (agents/holes.py); fusion puts them back.
@@ -435,7 +440,7 @@ class UavActor(Actor):
             # counts the vertices the fleet cut, and a simplification never shrinks a wall.
             fused = E.fuse(self.shared, received) if received else self.wire
             if self.fold_m2 is not None:
-                fused = E.fold(fused, self.scenario.planner.alpha, self.fold_m2)
+                fused = E.fold(fused, self.scenario.planner.alpha, self.fold_m2, self.fold_early_m2)
             fused = E.bound_complexity(fused, self.max_vertices, SIMPLIFY_TOL_M, self.max_target_vertices)
             fused = H.restore(fused, self.holes)
         ctx = PlanContext(self.uav, k, self.pose, fused, tuple(self.known[j] for j in sorted(self.known)), self.scenario, self.sensor)

@@ -64,7 +64,8 @@ def runs(draw):
     seed = draw(st.integers(0, 2**31 - 1))
     # Folding tentative targets back into Zbar: never, or past a set area small enough
     # that real targets detected once get folded too.
-    fold = draw(st.sampled_from([None, 0.0, 60.0, 400.0]))
+    # (min_area, early_area): the early band folds only what Zbar already holds.
+    fold = draw(st.sampled_from([None, (0.0, None), (60.0, None), (400.0, None), (400.0, 60.0), (1e9, 0.0)]))
     return q, fa, n_uav, steps, speed, targets, poses, seed, fold, draw
 
 
@@ -104,7 +105,7 @@ def test_every_target_within_q_misses_stays_in_every_set(run):
                 others.append(E.predict(prev_local[(i + 1) % n_uav], motion))  # a late one
             f = E.fuse(local[i], others)
             if fold is not None:
-                f = E.fold(f, draw(st.sampled_from([0.01, 1.0, 100.0])), fold)
+                f = E.fold(f, draw(st.sampled_from([0.01, 1.0, 100.0])), *fold)
             fused.append(E.bound_complexity(f, 64, 0.25))
         for est in [*local, *fused]:
             for j, p in enumerate(pos):
@@ -210,3 +211,38 @@ def test_a_tentative_set_past_a_view_folds_into_zbar_when_it_costs_less_than_it_
     assert 7 in E.fold(E.SetEstimate(grown.targets, grown.undetected, grown.layers, {}), 1.0, 1000.0).targets
     again = E.correct(out, box(0, 0, 100, 100), [(7, box(40, 40, 50, 50))], PLAIN, (0, 3))
     assert again.tentative == {7: (0, 3)} and again.targets[7].covers(box(40, 40, 50, 50))
+
+
+def test_a_set_one_pass_cannot_refute_folds_early_only_where_zbar_already_holds_it():
+    q = 1
+    est = E.correct(E.initial(PLAIN, q, True), FOV, [(7, box(25, 25, 35, 35))], PLAIN, (0, 0))
+    grown = E.predict(est, E.Motion(20.0, "disk", PLAIN), 2)  # about 5,000 m2, in Zbar
+    area = grown.targets[7].area
+    assert E.fold(grown, 1.0, 10_000.0) is grown  # under the footprint: kept, as before
+    out = E.fold(grown, 1.0, 10_000.0, early_area=1_000.0)
+    assert 7 not in out.targets and 7 not in out.tentative
+    for m in range(q + 1):
+        assert out.family(None, q)[m].covers(grown.family(7, q)[m])
+    # Part of the set on ground cleared in C_0 only (seen once): joining it would put an
+    # island into Zbar's C_0, so it waits for the footprint.
+    c0 = G.subtract(grown.family(None, q)[0], box(0, 0, 40, 40))
+    island = E.SetEstimate(grown.targets, grown.undetected, E.Layers((c0,), grown.layers.targets), grown.tentative)
+    assert 7 in E.fold(island, 1.0, 10_000.0, early_area=1_000.0).targets
+    assert 7 not in E.fold(island, 1.0, 1_000.0).targets  # past the footprint the old rule alone
+    assert 7 in E.fold(grown, 1.0, 10_000.0, early_area=area + 1.0).targets  # not yet past it
+
+
+def test_a_tentative_set_folds_once_q_plus_1_views_of_one_pass_could_no_longer_hold_it():
+    from setfleet.protocol.scenario import load_scenario
+
+    sc = load_scenario("paper-moving")
+    fp = SensorModel.from_scenario(sc).footprint(0.0, 0.0, sc.uavs.altitude_m, 0.0)
+    areas = [E.refutable_area(fp, q, 15.0) for q in range(7)]
+    assert areas[0] == fp.area  # q = 0: a footprint, as before
+    side = math.sqrt(fp.area)  # the paper's camera: a square footprint, 82.8 m
+    assert math.isclose(areas[3], (side - 3 * 15.0) ** 2)  # 37.8 m left along track
+    assert areas == sorted(areas, reverse=True)
+    assert math.isclose(areas[6], fp.area / 16)  # 90 m of flight: never below a quarter of the side
+    # along track is what counts: a footprint twice as long across gives the same shrink
+    wide = box(0, 0, side, 2 * side)
+    assert math.isclose(E.refutable_area(wide, 3, 15.0) / wide.area, areas[3] / fp.area)
