@@ -432,9 +432,16 @@ def phi(est: SetEstimate, alpha: float) -> float:
     return sum(z.area for z in est.targets.values()) / max(1, n) + alpha * est.undetected.area
 
 
-def bound_complexity(est: SetEstimate, max_vertices: int, tol_m: float, max_target_vertices: int | None = None) -> SetEstimate:
+def bound_complexity(est: SetEstimate, max_vertices: int, tol_m: float, max_target_vertices: int | None = None,
+                     layer_scale: float = 1.0) -> SetEstimate:
     """Outer-simplify a Zbar with more than ``max_vertices`` vertices, and a Z_j with more
-    than ``max_target_vertices`` (default: the same)."""
+    than ``max_target_vertices`` (default: the same).
+
+    The layers below the published one, C_0 .. C_{q-1}, take ``layer_scale`` x those
+    caps. Any superset of a C_m keeps the invariant (module docstring), so this is as
+    sound as the cap itself; what a coarser C_{m-1} costs is clearing (the camera's
+    T_m = S minus C_{m-1} loses the band by which it grew). A layer that is the
+    published set itself (no view has told them apart) stays that set."""
     zcap = max_vertices if max_target_vertices is None else max_target_vertices
 
     def cap(g: BaseGeometry, n: int) -> BaseGeometry:
@@ -443,5 +450,10 @@ def bound_complexity(est: SetEstimate, max_vertices: int, tol_m: float, max_targ
     if est.plain:
         return SetEstimate({j: cap(z, zcap) for j, z in est.targets.items()}, cap(est.undetected, max_vertices))
     q = est.q
-    return _assemble({j: _each(lambda g: cap(g, zcap), est.family(j, q)) for j in est.targets},
-                     _each(lambda g: cap(g, max_vertices), est.family(None, q)), est, est.tentative, est.proven_false)
+
+    def family(f: tuple[BaseGeometry, ...], n: int) -> tuple[BaseGeometry, ...]:
+        top, low = cap(f[-1], n), max(1, int(n * layer_scale))
+        return (*_each(lambda g: top if g is f[-1] else cap(g, low), f[:-1]), top)
+
+    return _assemble({j: family(est.family(j, q), zcap) for j in est.targets},
+                     family(est.family(None, q), max_vertices), est, est.tentative, est.proven_false)

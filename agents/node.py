@@ -45,6 +45,7 @@ MAX_SET_VERTICES = 256
 MAX_TARGET_VERTICES = 128
 MAX_SET_VERTICES_STATIC = 1500
 SIMPLIFY_TOL_M = 0.25
+LAYER_VERTEX_SCALE = 0.75  # C_0 .. C_{q-1} of moving sets: 10 % of a q = 3 log; half lost clearing (README)
 WORLD_GONE_S = 3.0  # realtime: the world's token gone this long, the run is over for this UAV
 # Lockstep: a peer whose token goes without the scenario taking it off (a router restarted,
 # a link stalled past its lease) is waited for this long, and what it sent meanwhile is
@@ -68,6 +69,7 @@ class UavActor(Actor):
         moving = self.motion.reach_m > 0
         self.max_vertices = MAX_SET_VERTICES if moving else MAX_SET_VERTICES_STATIC
         self.max_target_vertices = MAX_TARGET_VERTICES if moving else MAX_SET_VERTICES_STATIC
+        self.layer_scale = LAYER_VERTEX_SCALE if moving else 1.0
         self.links = LinkModel(scenario.faults, scenario.seed)
         self.planner = make_planner(scenario, uav, self.model)
         self.neighbours = self.model.neighbours
@@ -82,11 +84,8 @@ class UavActor(Actor):
         # With moving targets, a tentative target whose set has outgrown a footprint goes
         # back into Zbar when that costs Phi less than the set, and one that one pass can
         # no longer refute (q > 0) when Zbar already holds it (estimator.fold).
-        view_m2 = self.sensor.footprint(0.0, 0.0, scenario.uavs.altitude_m, 0.0).area
-        self.fold_m2 = view_m2 if self.false_alarms and moving else None
-        u = scenario.uavs
-        fp = self.sensor.footprint(0.0, 0.0, u.altitude_m, 0.0)
-        move = u.speed_mps * scenario.period_s
+        fp, move = self.sensor.footprint(0.0, 0.0, scenario.uavs.altitude_m, 0.0), scenario.uavs.speed_mps * scenario.period_s
+        self.fold_m2 = fp.area if self.false_alarms and moving else None
         self.fold_early_m2 = E.refutable_area(fp, self.max_misses, move) if self.fold_m2 is not None else None
         self.local: E.SetEstimate | None = None  # k|k, after correction
         # What goes on the wire and into fusion: the local sets without the free space's
@@ -441,7 +440,7 @@ class UavActor(Actor):
             fused = E.fuse(self.shared, received) if received else self.wire
             if self.fold_m2 is not None:
                 fused = E.fold(fused, self.scenario.planner.alpha, self.fold_m2, self.fold_early_m2)
-            fused = E.bound_complexity(fused, self.max_vertices, SIMPLIFY_TOL_M, self.max_target_vertices)
+            fused = E.bound_complexity(fused, self.max_vertices, SIMPLIFY_TOL_M, self.max_target_vertices, self.layer_scale)
             fused = H.restore(fused, self.holes)
         ctx = PlanContext(self.uav, k, self.pose, fused, tuple(self.known[j] for j in sorted(self.known)), self.scenario, self.sensor)
         with self._timed("plan"):

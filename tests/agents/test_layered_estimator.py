@@ -4,8 +4,9 @@ The property test drives the estimator itself (correct, fuse, fold, predict) wit
 camera flown by Hypothesis over a small town, and lets Hypothesis choose every miss (any
 view of a target in the FoV, as long as that target's misses stay within q) and every
 false alarm (where, how many, with which box). Two or three UAVs fuse each other's sets,
-sometimes one step late, and may fold tentative targets back into Zbar (real targets
-detected once among them). Every target must stay in every set that claims it, every
+sometimes one step late, may fold tentative targets back into Zbar (real targets
+detected once among them), and simplify the layers below the published set past a lower
+vertex cap than that set's. Every target must stay in every set that claims it, every
 C_m of the layers included from its count of misses up, and no target may ever be
 proven a false alarm.
 """
@@ -66,13 +67,16 @@ def runs(draw):
     # that real targets detected once get folded too.
     # (min_area, early_area): the early band folds only what Zbar already holds.
     fold = draw(st.sampled_from([None, (0.0, None), (60.0, None), (400.0, None), (400.0, 60.0), (1e9, 0.0)]))
-    return q, fa, n_uav, steps, speed, targets, poses, seed, fold, draw
+    # The vertex cap of C_0 .. C_{q-1}, as a share of the published set's: as the node's
+    # for moving targets, and much coarser.
+    layer_scale = draw(st.sampled_from([1.0, 0.75, 0.1]))
+    return q, fa, n_uav, steps, speed, targets, poses, seed, fold, layer_scale, draw
 
 
 @settings(max_examples=60, deadline=None, derandomize=True)
 @given(runs())
 def test_every_target_within_q_misses_stays_in_every_set(run):
-    q, fa, n_uav, steps, speed, targets, poses, seed, fold, draw = run
+    q, fa, n_uav, steps, speed, targets, poses, seed, fold, layer_scale, draw = run
     rng = np.random.default_rng(seed)
     motion = E.Motion(speed, "disk", FREE)
     ests = [E.initial(FREE, q, fa) for _ in range(n_uav)]
@@ -106,7 +110,7 @@ def test_every_target_within_q_misses_stays_in_every_set(run):
             f = E.fuse(local[i], others)
             if fold is not None:
                 f = E.fold(f, draw(st.sampled_from([0.01, 1.0, 100.0])), *fold)
-            fused.append(E.bound_complexity(f, 64, 0.25))
+            fused.append(E.bound_complexity(f, 64, 0.25, None, layer_scale))
         for est in [*local, *fused]:
             for j, p in enumerate(pos):
                 pt = Point(p)
@@ -211,6 +215,21 @@ def test_a_tentative_set_past_a_view_folds_into_zbar_when_it_costs_less_than_it_
     assert 7 in E.fold(E.SetEstimate(grown.targets, grown.undetected, grown.layers, {}), 1.0, 1000.0).targets
     again = E.correct(out, box(0, 0, 100, 100), [(7, box(40, 40, 50, 50))], PLAIN, (0, 3))
     assert again.tentative == {7: (0, 3)} and again.targets[7].covers(box(40, 40, 50, 50))
+
+
+def test_the_layers_below_the_published_set_take_a_lower_vertex_cap():
+    fine = Point(50, 50).buffer(30.0, quad_segs=100)  # 401 vertices
+    rough = Point(50, 50).buffer(40.0, quad_segs=100)
+    est = E.SetEstimate({3: rough}, rough, E.Layers((fine, rough), {3: (fine, fine)}))
+    out = E.bound_complexity(est, 500, 0.25, 500, layer_scale=0.5)
+    for j in (None, 3):
+        before, after = est.family(j, 2), out.family(j, 2)
+        assert after[-1] is before[-1]  # the published set is under its own cap: as it was
+        assert all(a.covers(b) for a, b in zip(after, before))  # every layer outer
+    low = out.family(None, 2)
+    assert G.vertex_count(low[0]) <= 250 and low[0] is not fine
+    assert low[1] is low[2]  # a layer that is the published set stays that set
+    assert E.bound_complexity(est, 500, 0.25).layers == est.layers  # by default, the same cap
 
 
 def test_a_set_one_pass_cannot_refute_folds_early_only_where_zbar_already_holds_it():
