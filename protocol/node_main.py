@@ -4,7 +4,9 @@
 ``python -m setfleet.tools.runtime.recorder`` all come through :func:`main`: they take
 ``--scenario`` (a built-in name or a TOML file), ``--run-id`` and the Zenoh flags
 ``--listen --connect --config``, and write their counters to ``--stats FILE`` (JSON)
-when they end.
+when they end. A process that hosts several actors (``--uav`` more than once) writes
+one file per actor: FILE holds ``{name}``, which becomes the actor's name with ``-``
+for ``/``.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import resource
 import sys
 import time
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Sequence
 
 from setfleet.protocol.bus import Actor
 from setfleet.protocol.net import add_zenoh_flags
@@ -52,7 +54,7 @@ def add_common_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("-v", "--verbose", action="store_true")
 
 
-def main(prog: str, make_actor: Callable[[Scenario, argparse.Namespace], Actor],
+def main(prog: str, make_actor: Callable[[Scenario, argparse.Namespace], Actor | Sequence[Actor]],
          extra_flags: Callable[[argparse.ArgumentParser], None] | None = None,
          finish: Callable[[Actor], None] | None = None, argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog=prog)
@@ -68,33 +70,43 @@ def main(prog: str, make_actor: Callable[[Scenario, argparse.Namespace], Actor],
         print(f"{prog}: {exc}", file=sys.stderr)
         return 2
     try:
-        actor = make_actor(scenario, args)  # a plugin planner that does not import, say
+        made = make_actor(scenario, args)  # a plugin planner that does not import, say
     except ScenarioError as exc:
         print(f"{prog}: {exc}", file=sys.stderr)
         return 2
+    actors = list(made) if isinstance(made, (list, tuple)) else [made]
+    if args.stats and len(actors) > 1 and "{name}" not in args.stats:
+        print(f"{prog}: --stats must hold {{name}} when a process hosts several actors", file=sys.stderr)
+        return 2
     opts = ZenohOptions(args.listen, args.connect, args.config, args.mode)
-    bus = ZenohBus(actor, args.run_id, opts, run_key(), args.startup_timeout, extra_required=args.require)
+    bus = ZenohBus(actors, args.run_id, opts, run_key(), args.startup_timeout, extra_required=args.require)
     bus.install_signal_handlers()
     t0 = time.monotonic()
     try:
         bus.run()
     finally:
-        if finish is not None:
-            finish(actor)
-        if args.stats:
-            stats = {
-                "name": actor.name,
-                "published": actor.published,
-                "rejected": dict(actor.rejected),
-                "unauthenticated": bus.unauthenticated,
-                "done": actor.done,
-                "wall_s": time.monotonic() - t0,
-                "startup_s": (bus.started_at - t0) if bus.started_at else None,
-                "max_rss_mb": peak_rss_mb(),
-                **getattr(actor, "stats", lambda: {})(),
-            }
-            Path(args.stats).write_text(json.dumps(stats), encoding="utf-8")
-    rc = 0 if actor.done or getattr(actor, "until_stopped", False) else 130  # 130: stopped before the end
+        for actor in actors:
+            if finish is not None:
+                finish(actor)
+            if args.stats:
+                stats = {
+                    "name": actor.name,
+                    "published": actor.published,
+                    "rejected": dict(actor.rejected),
+                    # A process's own counts go with its first actor, once.
+                    "unauthenticated": bus.unauthenticated if actor is actors[0] else 0,
+                    "done": actor.done,
+                    "wall_s": time.monotonic() - t0,
+                    "startup_s": (bus.started_at - t0) if bus.started_at else None,
+                    "max_rss_mb": peak_rss_mb(),
+                    "process_actors": len(actors),
+                    **getattr(actor, "stats", lambda: {})(),
+                }
+                if actor is not actors[0]:
+                    stats.pop("repairs", None)  # the process's GEOS repairs, counted once
+                Path(args.stats.replace("{name}", actor.name.replace("/", "-"))).write_text(json.dumps(stats), encoding="utf-8")
+    done = all(a.done or getattr(a, "until_stopped", False) for a in actors)
+    rc = 0 if done else 130  # 130: stopped before the end
     if not bus.closed_cleanly:
         # Zenoh's threads are still blocked behind a dead link: leave without them.
         logging.warning("%s: the Zenoh session did not close in time; leaving anyway", prog)

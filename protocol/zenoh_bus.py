@@ -1,4 +1,4 @@
-"""The actors' bus over a Zenoh session: one process, one actor.
+"""The actors' bus over a Zenoh session: one process, one actor (or several UAVs).
 
 Embedded default: peer mode on loopback, multicast scouting off, explicit endpoints,
 no router or daemon to install. Each process listens on its own endpoint and connects
@@ -101,12 +101,46 @@ def sign(secret: bytes, full_key: str, payload: bytes) -> bytes:
     return hmac.new(secret, full_key.encode() + b"\0" + payload, hashlib.sha256).digest()
 
 
-class ZenohBus:
-    """Runs one actor over a Zenoh session until it is done or told to stop."""
+class _Outbox:
+    """What one actor of a bus publishes through: the bus's session, its own counter."""
 
-    def __init__(self, actor: Actor, run_id: str, opts: ZenohOptions, secret: bytes | None = None,
-                 startup_timeout_s: float = STARTUP_TIMEOUT_S, extra_required: list[str] | None = None):
+    def __init__(self, bus: "ZenohBus", actor: Actor):
+        self.bus, self.actor = bus, actor
+
+    def publish(self, rest: str, payload: bytes) -> None:
+        self.bus.put(rest, payload)
+        self.actor.published += 1
+
+
+class _Seat:
+    """One actor of a bus and where it stands: what it waits for, what came before."""
+
+    def __init__(self, bus: "ZenohBus", actor: Actor, extra_required: list[str]):
         self.actor = actor
+        self.out = _Outbox(bus, actor)
+        self.required = set(actor.required_peers()) | set(extra_required)
+        self.awaited = self.required - set(actor.doomed_peers())
+        self.started = False
+        self.held: list = []
+
+
+class ZenohBus:
+    """Runs actors over one Zenoh session until all are done or told to stop.
+
+    One actor per process is the default (a UAV, the world, the recorder). A process may
+    host several UAVs (``--uav`` given more than once, ``setfleet run
+    --uavs-per-process``): each keeps its own subscriptions, liveliness token and
+    start-up wait, publishes on its own keys and is served in turn on this thread, so
+    the messages on the wire are those of one process per UAV. What the co-hosted
+    actors send each other goes through the session like any other sample.
+    """
+
+    def __init__(self, actor: Actor | list[Actor], run_id: str, opts: ZenohOptions, secret: bytes | None = None,
+                 startup_timeout_s: float = STARTUP_TIMEOUT_S, extra_required: list[str] | None = None):
+        self.actors = list(actor) if isinstance(actor, (list, tuple)) else [actor]
+        if not self.actors:
+            raise ValueError("a bus needs at least one actor")
+        self.actor = self.actors[0]
         self.run_id = keys.check_run_id(run_id)
         self.opts = opts
         self.secret = secret
@@ -124,15 +158,20 @@ class ZenohBus:
         self.closed_cleanly = True
 
     # --- callbacks: enqueue only ----------------------------------------------------
-    def _on_sample(self, sample: zenoh.Sample) -> None:
+    def _on_sample(self, seat: int, sample: zenoh.Sample) -> None:
         att = sample.attachment
-        self.inbox.put(("msg", str(sample.key_expr), sample.payload.to_bytes(), att.to_bytes() if att is not None else None))
+        self.inbox.put(("msg", str(sample.key_expr), sample.payload.to_bytes(), att.to_bytes() if att is not None else None, seat))
 
     def _on_liveliness(self, sample: zenoh.Sample) -> None:
-        self.inbox.put(("peer", str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT, None))
+        self.inbox.put(("peer", str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT, None, None))
 
     # --- the outbox -------------------------------------------------------------------
     def publish(self, rest: str, payload: bytes) -> None:
+        """Publish for the bus's first actor (one actor per process)."""
+        self.put(rest, payload)
+        self.actor.published += 1
+
+    def put(self, rest: str, payload: bytes) -> None:
         full = keys.full(self.run_id, rest)
         pub = self.publishers.get(full)
         if pub is None:
@@ -143,7 +182,6 @@ class ZenohBus:
             self.publishers[full] = pub
         att = sign(self.secret, full, payload) if self.secret else None
         pub.put(payload, attachment=att)
-        self.actor.published += 1
 
     # --- the loop -----------------------------------------------------------------------
     def install_signal_handlers(self) -> None:
@@ -157,26 +195,29 @@ class ZenohBus:
         signal.signal(signal.SIGINT, handler)
         signal.signal(signal.SIGTERM, handler)
         # A SIGCONT after a freeze: the actor picks up what it held meanwhile.
-        signal.signal(signal.SIGCONT, lambda signum, frame: self.inbox.put(("resume", None, None, None)))
+        signal.signal(signal.SIGCONT, lambda signum, frame: self.inbox.put(("resume", None, None, None, None)))
 
     def run(self) -> None:
-        self.actor.clock = time.time
+        for a in self.actors:
+            a.clock = time.time
         prefix = keys.prefix(self.run_id)
         session = zenoh.open(session_config(self.opts))
         self.session = session
-        subs, live_sub, token = [], None, None
+        subs, live_sub, tokens = [], None, []
         try:
-            subs = [zext.declare_advanced_subscriber(session, f"{prefix}/{p}", self._on_sample, recovery=zext.RecoveryConfig(heartbeat=True))
-                    for p in self.actor.subscriptions()]
+            for i, a in enumerate(self.actors):
+                subs += [zext.declare_advanced_subscriber(session, f"{prefix}/{p}", lambda s, i=i: self._on_sample(i, s),
+                                                          recovery=zext.RecoveryConfig(heartbeat=True))
+                         for p in a.subscriptions()]
             live_sub = session.liveliness().declare_subscriber(f"{prefix}/alive/**", self._on_liveliness, history=True)
-            # The token comes after the subscribers: whoever sees it can already reach us.
-            token = session.liveliness().declare_token(keys.full(self.run_id, keys.alive(self.actor.name)))
+            # The tokens come after the subscribers: whoever sees one can already reach us.
+            tokens = [session.liveliness().declare_token(keys.full(self.run_id, keys.alive(a.name))) for a in self.actors]
             self._loop()
         finally:
             self.session = None
 
             def teardown() -> None:
-                for d in ([token] if token is not None else []) + ([live_sub] if live_sub is not None else []) + subs:
+                for d in tokens + ([live_sub] if live_sub is not None else []) + subs:
                     d.undeclare()
                 session.close()
 
@@ -185,15 +226,13 @@ class ZenohBus:
             self.closed_cleanly = close_within(teardown, CLOSE_S)
 
     def _loop(self) -> None:
-        required = set(self.actor.required_peers()) | set(self.extra_required)
-        awaited = required - set(self.actor.doomed_peers())
-        tick = TICK_S if getattr(self.actor, "wall_period_s", None) is not None else LOCKSTEP_TICK_S
+        seats = [_Seat(self, a, self.extra_required) for a in self.actors]
+        realtime = any(getattr(a, "wall_period_s", None) is not None for a in self.actors)
+        tick = TICK_S if realtime else LOCKSTEP_TICK_S
         deadline = time.monotonic() + self.startup_timeout_s
-        started = False
-        held: list = []
-        # After a freeze (SIGCONT) the peers have closed our links: hold the actor until
-        # the world has been seen gone and back, and the recorder is there, or what it
-        # sends is lost.
+        # After a freeze (SIGCONT) the peers have closed our links: hold the actors until
+        # the world has been seen gone and back, and the recorder is there, or what they
+        # send is lost.
         resume_by: float | None = None
         dropped = False
         while not self.stop.is_set():
@@ -203,34 +242,28 @@ class ZenohBus:
                 log.warning("%s: resuming %.2f s after SIGCONT (links %s)", self.actor.name,
                             time.monotonic() - resumed_at, "back" if dropped else "never dropped")
                 resume_by = None
-                self.actor.resume(self)
-                for name in sorted(set(self.actor.required_peers()) - self.alive):
-                    self.actor.on_peer(name, False, self)
+                for st in seats:
+                    st.actor.resume(st.out)
+                    for name in sorted(set(st.actor.required_peers()) - self.alive):
+                        st.actor.on_peer(name, False, st.out)
             # Seen once is enough: a peer killed at step 0 comes and goes before we start.
-            if not started and (awaited <= self.seen or time.monotonic() > deadline):
-                if not awaited <= self.seen:
-                    log.warning("%s: starting without %s", self.actor.name, sorted(awaited - self.seen))
-                started = True
-                self.started_at = time.monotonic()
-                self.actor.start(self)
-                for name in sorted(required - self.alive):
-                    self.actor.on_peer(name, False, self)
-                for item in held:
-                    self._dispatch(item)
-                held = []
-            if started and self.actor.done:
+            for st in seats:
+                if not st.started and (st.awaited <= self.seen or time.monotonic() > deadline):
+                    self._start(st)
+            if all(st.started and st.actor.done for st in seats):
                 time.sleep(LINGER_S)
                 return
             try:
                 item = self.inbox.get(timeout=tick)
             except queue.Empty:
-                if started:
-                    self.actor.on_tick(time.time(), self)
+                item = None
+            for st in seats:
+                if st.started:
+                    st.actor.on_tick(time.time(), st.out)
+            if item is None:
                 continue
-            if started:
-                self.actor.on_tick(time.time(), self)
             if item[0] == "resume":
-                if started and hasattr(self.actor, "resume"):
+                if any(st.started for st in seats) and all(hasattr(st.actor, "resume") for st in seats):
                     # The world's link may have dropped before the SIGCONT reached us.
                     resume_by, dropped = time.monotonic() + 2 * LEASE_MS / 1000, "world" not in self.alive
                     resumed_at = time.monotonic()
@@ -246,38 +279,56 @@ class ZenohBus:
                 else:
                     self.alive.discard(name)
                     dropped = dropped or (resume_by is not None and name == "world")
-                if started:
-                    self.actor.on_peer(name, item[2], self)
+                for st in seats:
+                    if st.started:
+                        st.actor.on_peer(name, item[2], st.out)
                 continue
-            if started:
-                self._dispatch(item)
+            st = seats[item[4]]
+            if st.started:
+                self._dispatch(st, item)
             else:
-                held.append(item)
-        if started:
-            self._drain()
+                st.held.append(item)
+        for st in seats:
+            if st.started:
+                self._drain(seats)
+                break
 
-    def _drain(self) -> None:
+    def _start(self, st: _Seat) -> None:
+        if not st.awaited <= self.seen:
+            log.warning("%s: starting without %s", st.actor.name, sorted(st.awaited - self.seen))
+        st.started = True
+        if self.started_at is None:
+            self.started_at = time.monotonic()
+        st.actor.start(st.out)
+        for name in sorted(st.required - self.alive):
+            st.actor.on_peer(name, False, st.out)
+        held, st.held = st.held, []
+        for item in held:
+            self._dispatch(st, item)
+
+    def _drain(self, seats: list[_Seat]) -> None:
         """Told to stop: what has already arrived is still handled (the recorder logs it)."""
         while not self.hurry.is_set():
             try:
                 item = self.inbox.get_nowait()
             except queue.Empty:
                 return
-            if item[0] == "msg":
-                self._dispatch(item)
+            if item[0] == "msg" and seats[item[4]].started:
+                self._dispatch(seats[item[4]], item)
 
-    def _dispatch(self, item) -> None:
-        _, full, payload, att = item
+    def _dispatch(self, st: _Seat, item) -> None:
+        _, full, payload, att, _ = item
+        actor = st.actor
         rest = keys.relative(self.run_id, full)
         if rest is None:
             return
         if self.secret is not None:
             if att is None or not hmac.compare_digest(att, sign(self.secret, full, payload)):
                 self.unauthenticated += 1
-                self.actor.reject(rest, "unauthenticated: no valid signature for this run")
+                actor.reject(rest, "unauthenticated: no valid signature for this run")
                 return
         try:
-            self.actor.on_message(rest, payload, self)
+            actor.on_message(rest, payload, st.out)
         except Exception:  # an actor bug must not take the process down mid-run
-            log.exception("%s failed on a message on %s", self.actor.name, rest)
-            self.actor.rejected["error"] += 1
+            log.exception("%s failed on a message on %s", actor.name, rest)
+            actor.rejected["error"] += 1

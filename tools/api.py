@@ -34,7 +34,7 @@ from setfleet.tools.runlog.mcaplog import iter_messages
 from setfleet.tools.runtime.hosts import HostPlan, HostsError
 from setfleet.tools.runtime.hosts import resolve as resolve_hosts
 from setfleet.tools.runtime.progress import StepBar
-from setfleet.tools.runtime.supervisor import SupervisorError
+from setfleet.tools.runtime.supervisor import LaunchError, SupervisorError, uav_groups
 
 __all__ = [
     "HostPlan", "HostsError", "Plan", "PlanContext", "Planner", "ProtocolError", "RunResult", "Scenario", "ScenarioError", "SetfleetError",
@@ -99,7 +99,8 @@ def run(scenario: Scenario, out: str | Path | None = None, *, executor: str = "i
         rrd: bool = True, progress: bool = False, realtime: bool = False, time_scale: float = 1.0,
         spawn: bool = False, rerun_connect: str | None = None, listen: Sequence[str] = (),
         connect: Sequence[str] = (), config: str | None = None, mode: str | None = None,
-        hosts: "int | str | HostPlan | None" = None, router_restarts: int | None = None) -> RunResult:
+        hosts: "int | str | HostPlan | None" = None, router_restarts: int | None = None,
+        uavs_per_process: int = 1) -> RunResult:
     """Run ``scenario`` into ``out`` (default ``runs/<name>``) and audit its log.
 
     ``executor``: ``"inprocess"`` (every actor in this process, deterministic) or
@@ -110,7 +111,9 @@ def run(scenario: Scenario, out: str | Path | None = None, *, executor: str = "i
     and need ``executor="processes"``. ``hosts``: spread the fleet over hosts, each
     behind its own Zenoh router (a number of hosts on 127.0.0.1, a hosts file, or a
     :class:`HostPlan`; see :mod:`setfleet.tools.runtime.hosts`), ``router_restarts``
-    how many times a router that dies is started again. Raises :class:`ScenarioError` before anything
+    how many times a router that dies is started again. ``uavs_per_process``: UAVs
+    hosted by each UAV process (default 1; more for large fleets on few cores, see
+    :func:`setfleet.tools.runtime.supervisor.uav_groups`). Raises :class:`ScenarioError` before anything
     starts if the scenario's planner cannot be built, :class:`SupervisorError` if the
     fleet fails.
     """
@@ -127,6 +130,10 @@ def run(scenario: Scenario, out: str | Path | None = None, *, executor: str = "i
             raise HostsError("hosts lay out every endpoint themselves: no listen, connect or mode with them")
         if not isinstance(hosts, HostPlan):
             hosts = resolve_hosts(hosts, scenario.uavs.count)
+    if uavs_per_process != 1:
+        if executor != "processes":
+            raise LaunchError("uavs_per_process needs executor='processes' (in-process, every actor shares one process)")
+        uav_groups(scenario, uavs_per_process, hosts is not None)  # a clear error before anything starts
     check_planner(scenario)
     out = Path(out or f"runs/{scenario.name}")
     out.mkdir(parents=True, exist_ok=True)
@@ -156,7 +163,8 @@ def run(scenario: Scenario, out: str | Path | None = None, *, executor: str = "i
 
         opts = argparse.Namespace(mode=mode, connect=list(connect), config=config, listen=list(listen),
                                   realtime=realtime, time_scale=time_scale, spawn=spawn, rerun_connect=rerun_connect,
-                                  no_rrd=not rrd, quiet=not progress, hosts=hosts, router_restarts=router_restarts)
+                                  no_rrd=not rrd, quiet=not progress, hosts=hosts, router_restarts=router_restarts,
+                                  uavs_per_process=uavs_per_process)
         res = run_processes(scenario, out, run_id, opts)
         extra = {"executor": "processes", "messages_published": res.published, "messages_recorded": res.recorded,
                  "rejected": res.rejected, "geometry_repairs": res.repairs, "unauthenticated": res.unauthenticated,

@@ -32,6 +32,8 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--hosts", metavar="N|FILE",
                    help="spread the fleet over N hosts on 127.0.0.1, or the hosts of a TOML file, each behind its "
                         "own Zenoh router (docs/hosts.md)")
+    p.add_argument("--uavs-per-process", type=int, default=1, metavar="K",
+                   help="host K UAVs in each UAV process (default 1; for fleets larger than the cores, README: Speed)")
     p.add_argument("--router-restarts", type=int, metavar="N",
                    help="with --hosts: start a router that dies again up to N times (default 3)")
 
@@ -57,8 +59,9 @@ def cmd_run(args) -> int:
         res = api.run(sc, out, executor=args.executor, run_id=run_id, rrd=not args.no_rrd, progress=not args.quiet,
                       realtime=args.realtime, time_scale=args.time_scale, spawn=args.spawn,
                       rerun_connect=args.rerun_connect, listen=args.listen, connect=args.connect, config=args.config,
-                      mode=args.mode, hosts=args.hosts, router_restarts=args.router_restarts)
-    except api.HostsError as exc:
+                      mode=args.mode, hosts=args.hosts, router_restarts=args.router_restarts,
+                      uavs_per_process=args.uavs_per_process)
+    except (api.HostsError, api.LaunchError) as exc:
         print(f"setfleet run: {exc}", file=sys.stderr)
         return 2
     except api.SupervisorError as exc:

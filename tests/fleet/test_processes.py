@@ -7,6 +7,7 @@ import json
 import os
 import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -257,3 +258,42 @@ def test_a_killed_supervisor_leaves_no_process_behind(tmp_path):
     assert not left, "children outlived their supervisor"
     with open(out / "log.mcap", "rb") as f:
         assert make_reader(f).get_summary() is not None  # the recorder finished its file
+
+
+def test_uavs_hosted_together_give_the_same_messages(tmp_path):
+    """--uavs-per-process: UAVs 0-2 in one process, UAV 3 alone, on a ring (0 and 3 hear
+    each other across processes, 0-1-2 within one): the log equals the in-process run's,
+    message for message, and every UAV writes its own stats."""
+    sc = scenario_file(tmp_path, "paper-moving-4", steps=30, **{"comms.graph": "ring"})
+    a, b = tmp_path / "hosted", tmp_path / "inproc"
+    r1 = run(["run", str(sc), "--out", str(a), "--quiet", "--no-rrd", "--uavs-per-process", "3"])
+    assert r1.returncode == 0, r1.stderr
+    r2 = run(["run", str(sc), "--out", str(b), "--quiet", "--no-rrd", "--executor", "inprocess"])
+    assert r2.returncode == 0, r2.stderr
+    assert differences(a / "log.mcap", b / "log.mcap") == []
+    s = summary(a)
+    assert set(s["exit_codes"]) == {"world", "recorder", "uavs/0-2", "uav/3"}
+    assert all(rc == 0 for rc in s["exit_codes"].values())
+    assert s["messages_published"] == s["messages_recorded"] == 30 * (4 * 4 + 1)
+    assert s["containment"]["violations"] == 0
+    for i in range(4):
+        st = json.loads((a / "stats" / f"uav-{i}.json").read_text())
+        assert st["name"] == f"uav/{i}" and st["done"] and st["published"] == 30 * 3  # state, estimate, fused
+        assert st["process_actors"] == (3 if i < 3 else 1)
+
+
+def test_uavs_per_process_refuses_what_it_cannot_do(tmp_path):
+    killing = scenario_file(tmp_path, steps=10, **{"faults.kills": [{"uav": 1, "at_step": 5}]})
+    r = run(["run", str(killing), "--out", str(tmp_path / "k"), "--quiet", "--uavs-per-process", "2"])
+    assert r.returncode == 2 and "one UAV per process" in r.stderr
+    assert not (tmp_path / "k" / "log.mcap").exists()
+    plain = scenario_file(tmp_path, steps=10)
+    r = run(["run", str(plain), "--out", str(tmp_path / "z"), "--quiet", "--uavs-per-process", "0"])
+    assert r.returncode == 2 and "at least 1" in r.stderr
+    r = run(["run", str(plain), "--out", str(tmp_path / "i"), "--quiet", "--executor", "inprocess", "--uavs-per-process", "2"])
+    assert r.returncode == 2 and "processes" in r.stderr
+    # The UAV process itself: an id twice, or one the scenario has not.
+    for ids in (["0", "0"], ["0", "7"]):
+        argv = [sys.executable, "-m", "setfleet.agents", "--scenario", str(plain), "--run-id", "x"]
+        r = subprocess.run([*argv, *(a for i in ids for a in ("--uav", i))], capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2 and ("twice" in r.stderr or "no UAV 7" in r.stderr), r.stderr

@@ -1,7 +1,7 @@
 """``setfleet run``: the fleet as OS processes over Zenoh, launched and stopped in order.
 
-A declarative list of processes (world, recorder, one per UAV) and a small runner, in
-the manner of ros2 launch. Children are spawned with subprocess before the supervisor
+A declarative list of processes (world, recorder, one per UAV, or one per group of
+UAVs with ``--uavs-per-process``) and a small runner, in the manner of ros2 launch. Children are spawned with subprocess before the supervisor
 opens its own Zenoh session (never a fork after Zenoh is open), each in its own
 session so a Ctrl-C reaches the supervisor alone, which then stops them in order:
 UAVs and world first, the recorder last, escalating SIGINT, SIGTERM, SIGKILL. The
@@ -51,6 +51,31 @@ class SupervisorError(SetfleetError, RuntimeError):
 
 class _Abort(Exception):
     pass
+
+
+class LaunchError(SetfleetError, ValueError):
+    """Launch options that cannot go together: refused before anything starts."""
+
+
+def uav_groups(sc: Scenario, per_process: int, hosts: bool = False) -> list[list[int]]:
+    """The UAVs of each UAV process: consecutive ids, ``per_process`` to a process.
+
+    One UAV a process is the contract's default: a UAV then fails, freezes and is killed
+    alone. On a machine with fewer cores than UAVs the processes cost each other more
+    than their work (48 UAVs on 2 cores: 2.6 times the CPU of the same steps in one
+    process; README, *Speed*), so a large fleet may put several UAVs in one process,
+    each still its own actor with its own keys. Consecutive ids, because a ring's
+    neighbours are. A fault that kills or freezes a UAV stops its whole process, and a
+    host plan places processes by UAV, so neither goes with groups."""
+    if per_process < 1:
+        raise LaunchError(f"uavs per process must be at least 1, got {per_process}")
+    if per_process > 1 and (sc.faults.kills or sc.faults.freezes):
+        raise LaunchError("a scenario that kills or freezes UAVs needs one UAV per process "
+                          "(the fault would stop every UAV of the process)")
+    if per_process > 1 and hosts:
+        raise LaunchError("--hosts places one UAV per process: no --uavs-per-process with it")
+    n = sc.uavs.count
+    return [list(range(i, min(i + per_process, n))) for i in range(0, n, per_process)]
 
 
 def _write_pids(out: Path, procs: list) -> None:
@@ -129,8 +154,16 @@ def plan_processes(sc: Scenario, out: Path, run_id: str, args) -> tuple[list[Pro
         rerun.append("--no-rrd")
     procs.append(Proc("recorder", [py, "-m", "setfleet.tools.runtime.recorder", "--out", str(out), "--until-stopped", *rerun,
                                    *common("recorder", [], connect)], True))
-    for i in range(sc.uavs.count):
-        procs.append(Proc(f"uav/{i}", [py, "-m", "setfleet.agents", "--uav", str(i), *common(f"uav/{i}", [], connect)], False))
+    for group in uav_groups(sc, getattr(args, "uavs_per_process", 1)):
+        if len(group) == 1:
+            name = f"uav/{group[0]}"
+            procs.append(Proc(name, [py, "-m", "setfleet.agents", "--uav", str(group[0]), *common(name, [], connect)], False))
+            continue
+        name = f"uavs/{group[0]}-{group[-1]}"
+        ids = [a for i in group for a in ("--uav", str(i))]
+        argv = common(name, [], connect)
+        argv[argv.index("--stats") + 1] = str(out / "stats" / "{name}.json")  # one file per UAV
+        procs.append(Proc(name, [py, "-m", "setfleet.agents", *ids, *argv], False))
     return procs, ZenohOptions([], connect, config, mode)
 
 
@@ -335,7 +368,7 @@ def _supervise(sc: Scenario, run_id: str, procs: list[Proc], own: ZenohOptions, 
                 # A freeze lands once the UAV's state for the step is out (it has paused
                 # itself there), so that nothing it published is lost in a stopped queue.
                 f = freezes.get(uav)
-                p = by_name[f"uav/{uav}"]
+                p = by_name[f"uav/{uav}"] if f is not None else None  # a UAV's own process (uav_groups)
                 if f is not None and k == f.at_step and not p.stopped and uav not in thawed and uav not in stop_due:
                     stop_due[uav] = time.monotonic() + KILL_GRACE_S
                 for j, f in freezes.items():
