@@ -131,8 +131,10 @@ class ZenohBus:
     host several UAVs (``--uav`` given more than once, ``setfleet run
     --uavs-per-process``): each keeps its own subscriptions, liveliness token and
     start-up wait, publishes on its own keys and is served in turn on this thread, so
-    the messages on the wire are those of one process per UAV. What the co-hosted
-    actors send each other goes through the session like any other sample.
+    the messages on the wire are those of one process per UAV. What one co-hosted
+    actor publishes goes on the wire as ever, and to the others straight into the
+    inbox, signed the same; their subscribers take remote samples only, so nothing comes
+    twice (Zenoh's own delivery within a session costs as much as a remote one).
     """
 
     def __init__(self, actor: Actor | list[Actor], run_id: str, opts: ZenohOptions, secret: bytes | None = None,
@@ -156,6 +158,9 @@ class ZenohBus:
         self.unauthenticated = 0
         self.started_at: float | None = None
         self.closed_cleanly = True
+        # Several actors: each one's subscriptions, and which of them take a key (cached).
+        self._local = [tuple(a.subscriptions()) for a in self.actors] if len(self.actors) > 1 else None
+        self._takers: dict[str, list[int]] = {}
 
     # --- callbacks: enqueue only ----------------------------------------------------
     def _on_sample(self, seat: int, sample: zenoh.Sample) -> None:
@@ -182,6 +187,12 @@ class ZenohBus:
             self.publishers[full] = pub
         att = sign(self.secret, full, payload) if self.secret else None
         pub.put(payload, attachment=att)
+        if self._local is not None:
+            takers = self._takers.get(rest)
+            if takers is None:
+                takers = self._takers[rest] = [i for i, subs in enumerate(self._local) if any(keys.matches(p, rest) for p in subs)]
+            for i in takers:
+                self.inbox.put(("msg", full, payload, att, i))
 
     # --- the loop -----------------------------------------------------------------------
     def install_signal_handlers(self) -> None:
@@ -204,10 +215,13 @@ class ZenohBus:
         session = zenoh.open(session_config(self.opts))
         self.session = session
         subs, live_sub, tokens = [], None, []
+        # One actor: whatever the session's peers send, its own too (as ever). Several: the
+        # local ones come straight from put().
+        origin = zenoh.Locality.ANY if self._local is None else zenoh.Locality.REMOTE
         try:
             for i, a in enumerate(self.actors):
                 subs += [zext.declare_advanced_subscriber(session, f"{prefix}/{p}", lambda s, i=i: self._on_sample(i, s),
-                                                          recovery=zext.RecoveryConfig(heartbeat=True))
+                                                          recovery=zext.RecoveryConfig(heartbeat=True), allowed_origin=origin)
                          for p in a.subscriptions()]
             live_sub = session.liveliness().declare_subscriber(f"{prefix}/alive/**", self._on_liveliness, history=True)
             # The tokens come after the subscribers: whoever sees one can already reach us.
@@ -234,6 +248,7 @@ class ZenohBus:
         # the world has been seen gone and back, and the recorder is there, or what they
         # send is lost.
         resume_by: float | None = None
+        resumed_at = 0.0
         dropped = False
         while not self.stop.is_set():
             if resume_by is not None and (

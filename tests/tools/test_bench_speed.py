@@ -28,7 +28,7 @@ SECTIONS = (
 
 def test_bench_speed_quick_makes_the_table_and_audits_clean(tmp_path):
     out = tmp_path / "bench"
-    r = run(["bench", "speed", "--quick", "--out", str(out), "--no-progress"], timeout=300)
+    r = run(["bench", "speed", "--quick", "--out", str(out), "--no-progress", "--hosted-fleets", "6"], timeout=300)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     md = (out / "speed.md").read_text(encoding="utf-8")
     assert md.strip() == r.stdout.strip()
@@ -61,7 +61,9 @@ def test_bench_speed_quick_makes_the_table_and_audits_clean(tmp_path):
         assert row, n
         cells = [c.strip() for c in row.group(0).strip("|").split("|")]
         assert cells[6] != "-" and cells[7] != "-", cells  # RTF processes, in-process
-        assert cells[12] != "-", cells  # RSS per UAV
+        assert cells[13] != "-", cells  # RSS per UAV
+        # the 6 UAVs again in 4 processes of 2 (--uavs-per-process), the 3 not
+        assert (cells[8] != "-" and "2 a process" in cells[8]) == (n == 6), cells
     assert "Containment violations in all runs: 0" in md
     # issue 13's target of processes against the in-process executor, from both executors' runs
     for name in ("paper-static", "paper-moving"):

@@ -20,7 +20,8 @@ prints, in markdown (also written to ``OUT/speed.md``):
   (1x1, 2x1, 2x2, 3x3) so that the area per UAV stays about constant, 6 targets drawn per
   tile from the seed, with the realtime factor, resident memory per process, and the same
   run with the in-process executor (one process, in-memory bus, recording.rrd drawn the same way) for
-  the transport overhead (processes wall / in-process wall);
+  the transport overhead (processes wall / in-process wall), and for 12 and 24 UAVs the same
+  fleet with its UAVs in 4 processes (``setfleet run --uavs-per-process``);
 - a long paper-moving run (1000 steps, in-process) showing that the cost per step stays
   flat in k (last 100 steps against steps 100-200) and the set vertex counts bounded;
 - the audit of every run (containment violations must be 0).
@@ -56,6 +57,9 @@ TARGETS_PER_TILE = 6
 UAVS_PER_TILE = 3
 RUN_TIMEOUT_S = 1800.0
 POLL_S = 0.05
+# The hosted runs' UAV processes (--uavs-per-process n / 4): on 2 cores 24 UAVs ran fastest
+# in 4 (complete graph 1.43-1.62 x realtime, against 1.31-1.45 in 2 and 0.96-0.97 in 24).
+HOSTED_PROCESSES = 4
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 REPO = Path(__file__).resolve().parents[2]
 
@@ -74,6 +78,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fleets", default=None, help="fleet sizes of the scaling table (default 3,6,12,24; --quick: 3,6)")
     p.add_argument("--scale-steps", type=int, default=None,
                    help="steps of the scaling runs (default 40: the sets reach their size in about 20; --quick: --steps)")
+    p.add_argument("--hosted-fleets", default=None,
+                   help=f"fleet sizes of the scaling table also run with their UAVs in {HOSTED_PROCESSES} processes "
+                        "(--uavs-per-process; default 12,24; --quick: none)")
     p.add_argument("--scale-graphs", default=None,
                    help="communication graphs of the scaling runs (default complete,ring; --quick: complete): with a "
                         "complete graph each UAV decodes and fuses every other UAV's estimate, with a ring two")
@@ -172,7 +179,7 @@ def _proc_cpu(pid: int) -> float | None:
     return (int(rest[11]) + int(rest[12])) / _TCK
 
 
-def run_cli(label: str, scenario_file: Path, out: Path, executor: str, config: str | None = None) -> Run:
+def run_cli(label: str, scenario_file: Path, out: Path, executor: str, config: str | None = None, per_process: int = 1) -> Run:
     """``setfleet run FILE --out OUT --quiet --executor E`` as a child; its rusage and timings."""
     if out.exists():
         shutil.rmtree(out)
@@ -180,6 +187,8 @@ def run_cli(label: str, scenario_file: Path, out: Path, executor: str, config: s
     cmd = SETFLEET + ["run", str(scenario_file), "--out", str(out), "--quiet", "--executor", executor]
     if config and executor == "processes":
         cmd += ["--config", config]
+    if per_process > 1:
+        cmd += ["--uavs-per-process", str(per_process)]
     t_cmd = time.time()
     t0 = time.perf_counter()
     with open(out / "bench-stdout.txt", "wb") as so, open(out / "bench-stderr.txt", "wb") as se:
@@ -246,7 +255,7 @@ def run_cli(label: str, scenario_file: Path, out: Path, executor: str, config: s
         end = cpu_end if cpu_end is not None else cpu
         step_cpu = {k: end[k] - cpu_first.get(k, 0.0) for k in end}
     return Run(label, executor, out, p.returncode, cmd_s, summ, ru.ru_utime + ru.ru_stime, ru.ru_maxrss / 1024, first,
-               stats, step_cpu, max(0, int(summ.get("steps", 0)) - 1) if summ else 0)
+               stats, step_cpu, max(0, int(summ.get("steps", 0)) - 1) if summ else 0, per_process)
 
 
 # --- statistics -------------------------------------------------------------------------
@@ -339,12 +348,17 @@ def main(args) -> int:
     for key, sc in scaled.items():
         jobs.append((key, f"{sc.uavs.count} UAVs, {sc.comms.graph}", "processes", out / "runs" / f"{key}-proc"))
         jobs.append((key, f"{sc.uavs.count} UAVs, {sc.comms.graph}", "inprocess", out / "runs" / f"{key}-inproc"))
+    hosted = {int(x) for x in (args.hosted_fleets if args.hosted_fleets is not None else ("" if quick else "12,24")).split(",") if x.strip()}
+    for key, sc in scaled.items():
+        if sc.uavs.count in hosted:
+            jobs.append((key, f"{sc.uavs.count} UAVs, {sc.comms.graph}, {HOSTED_PROCESSES} UAV processes", "processes", out / "runs" / f"{key}-hosted"))
     runs: dict[str, list[Run]] = {}
     bar = tqdm(total=len(jobs) + (1 if long_steps else 0), desc="bench speed", unit="run",
                disable=True if args.no_progress else None, file=sys.stderr)
     for group, label, executor, run_out in jobs:
         bar.set_postfix_str(f"{label} {executor}")
-        runs.setdefault(group, []).append(run_cli(label, files[group], run_out, executor, args.config))
+        per = math.ceil(scaled[group].uavs.count / HOSTED_PROCESSES) if run_out.name.endswith("-hosted") else 1
+        runs.setdefault(group, []).append(run_cli(label, files[group], run_out, executor, args.config, per))
         bar.update(1)
     lr = None
     if long_steps:

@@ -13,6 +13,7 @@ from pathlib import Path
 
 from setfleet.agents.node import MAX_SET_VERTICES, MAX_SET_VERTICES_STATIC, MAX_TARGET_VERTICES, SIMPLIFY_TOL_M
 from setfleet.protocol.scenario import Scenario
+from setfleet.tools.bench.speed_plots import plot_long, plot_scaling
 from setfleet.tools.bench.stats import (JSON_ESTIMATE, fmt, fmt_rtf, flat_ratio, log_sizes, mean_per_step, median, quantile,
                                         sample_steps, table, vertex_peaks, vertex_series)
 
@@ -45,6 +46,7 @@ class Run:
     # end of step 0) to the end of the log (its footer) or the process's exit, from /proc.
     step_cpu_s: dict[str, float] = field(default_factory=dict)
     stepping_steps: int = 0  # steps those CPU seconds cover (all but step 0)
+    per_process: int = 1  # UAVs a UAV process hosts (setfleet run --uavs-per-process)
 
     @property
     def ok(self) -> bool:
@@ -92,93 +94,22 @@ class LongRun:
     rss_mb: float
 
 
-def plot_long(lr: LongRun, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    def smooth(xs, w=25):
-        x = np.asarray(xs, float) * 1000
-        if len(x) < w:
-            return x
-        return np.convolve(x, np.ones(w) / w, mode="valid")
-
-    fig, (a, b) = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
-    k = np.arange(1, len(lr.wall) + 1)
-    for xs, lab in ((lr.wall, "wall per step"), (lr.cpu, "CPU per step (whole process)"), (lr.uav, "UAV phases per step (slowest UAV)")):
-        s = smooth(xs)
-        a.plot(k[: len(s)] + (len(k) - len(s)) // 2, s, label=lab)
-    a.axvspan(100, 200, color="0.85", label="steps 100-200")
-    a.axvspan(len(k) - 100, len(k), color="0.7", alpha=0.5, label="last 100 steps")
-    a.set_ylabel("ms (25-step moving mean)")
-    a.set_title(f"Cost per step, paper-moving in-process, {lr.steps} steps")
-    a.legend(loc="upper left", fontsize=8)
-    a.set_ylim(bottom=0)
-    ks = sorted(lr.vertices)
-    b.plot(ks, [lr.vertices[s][0] for s in ks], label="Zbar (largest over UAVs)")
-    b.plot(ks, [lr.vertices[s][1] for s in ks], label="Z_j (largest)")
-    b.axhline(MAX_SET_VERTICES, color="k", ls="--", lw=1, label=f"Zbar cap: MAX_SET_VERTICES = {MAX_SET_VERTICES}")
-    b.axhline(MAX_TARGET_VERTICES, color="0.5", ls=":", lw=1, label=f"Z_j cap: MAX_TARGET_VERTICES = {MAX_TARGET_VERTICES}")
-    b.set_xlabel("step k")
-    b.set_ylabel("vertices")
-    b.legend(loc="lower right", fontsize=8)
-    b.set_ylim(bottom=0)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-def plot_scaling(rows: list[dict], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.2))
-    ns = sorted({r["uavs"] for r in rows})
-    for g, style in zip(sorted({r["graph"] for r in rows}), ("-", "--", ":", "-.")):
-        rs = sorted((r for r in rows if r["graph"] == g), key=lambda r: r["uavs"])
-        n = [r["uavs"] for r in rs]
-        a.plot(n, [r["rtf_proc"] or float("nan") for r in rs], "o" + style, color="C0", label=f"processes, {g} graph")
-        a.plot(n, [r["rtf_inproc"] or float("nan") for r in rs], "s" + style, color="C1", label=f"in-process, {g} graph")
-        b.plot(n, [r["rss_uav"] or float("nan") for r in rs], "o" + style, color="C0", label=f"UAV process (largest), {g}")
-        b.plot(n, [r["rss_recorder"] or float("nan") for r in rs], "v" + style, color="C2", label=f"recorder, {g}")
-        b.plot(n, [r["rss_inproc"] or float("nan") for r in rs], "s" + style, color="C1", label=f"in-process (whole fleet), {g}")
-        b.plot(n, [r["rss_world"] or float("nan") for r in rs], "^" + style, color="C3", label=f"world, {g}")
-    for (g, t), ls in zip(sorted(TARGET_RTF_24.items()), (":", "-.")):
-        a.axhline(t, color="k", ls=ls, lw=1, label=f"target for 24 UAVs, {g} graph: {t:g}x")
-    b.axhline(TARGET_RSS_UAV_MB, color="k", ls=":", lw=1, label=f"target per UAV: {TARGET_RSS_UAV_MB:g} MB")
-    for ax in (a, b):
-        ax.set_xscale("log", base=2)
-        ax.set_xticks(ns, [str(x) for x in ns])
-        ax.set_xlabel("UAVs (area grows with the fleet: 3 UAVs per 500 m tile)")
-        ax.legend(fontsize=7)
-    a.set_yscale("log")
-    a.set_ylabel("realtime factor")
-    a.set_title("Realtime factor")
-    b.set_ylabel("peak resident memory (MB)")
-    b.set_title("Memory")
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
 def _rows_scaling(runs: dict[str, list[Run]], scaled: dict[str, Scenario]) -> list[dict]:
     rows = []
     for key, sc in scaled.items():
         n = sc.uavs.count
         rs = runs.get(key, [])
-        proc = next((r for r in rs if r.executor == "processes"), None)
+        proc = next((r for r in rs if r.executor == "processes" and r.per_process == 1), None)
+        hosted = next((r for r in rs if r.executor == "processes" and r.per_process > 1), None)
         inproc = next((r for r in rs if r.executor == "inprocess"), None)
         uav_rss = [s.get("max_rss_mb") for k, s in (proc.stats.items() if proc else []) if k.startswith("uav-")]
         uav_cpu = [proc.cpu_ms(k) for k in (proc.step_cpu_s if proc else []) if k.startswith("uav/")]
         rows.append({
             "uavs": n, "sc": sc, "graph": sc.comms.graph,
             "rtf_proc": proc.rtf if proc else None, "rtf_inproc": inproc.rtf if inproc else None,
+            "rtf_hosted": hosted.rtf if hosted else None, "per_process": hosted.per_process if hosted else None,
+            "rss_hosted": max((s.get("max_rss_mb") or 0 for k, s in hosted.stats.items() if k.startswith("uav-")), default=None)
+            if hosted else None,
             "wall_proc": proc.wall_s if proc else None, "wall_inproc": inproc.wall_s if inproc else None,
             "cpu_proc": proc.cpu_ms() if proc else None,
             "cpu_inproc": inproc.cpu_ms() if inproc else None,
@@ -369,14 +300,16 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
         wp, wi = r["wall_proc"], r["wall_inproc"]
         rows.append([
             r["uavs"], r["graph"], f"{(xmax - xmin) / 1000:g} x {(ymax - ymin) / 1000:g} km", sc.targets.count, len(sc.obstacles), sc.steps,
-            fmt_rtf(r["rtf_proc"]), fmt_rtf(r["rtf_inproc"]), fmt(wp / wi if wp and wi else None, ".2f"),
+            fmt_rtf(r["rtf_proc"]), fmt_rtf(r["rtf_inproc"]),
+            (fmt_rtf(r["rtf_hosted"]) + f" ({r['per_process']} a process, {fmt(r['rss_hosted'], '.0f')} MB)") if r["per_process"] else "-",
+            fmt(wp / wi if wp and wi else None, ".2f"),
             fmt(r["cpu_proc"], ".0f") + " / " + fmt(r["cpu_inproc"], ".0f"),
             fmt(r["cpu_uav"], ".1f"), fmt(r["cpu_recorder"], ".1f"),
             fmt(r["rss_uav"], ".0f"), fmt(r["rss_world"], ".0f"), fmt(r["rss_recorder"], ".0f"), fmt(r["rss_inproc"], ".0f"),
             fmt(r["first"], ".2f"), fmt(r["violations"], "d"),
         ])
     L.append(table(["UAVs", "graph", "area", "targets", "buildings", "steps", "RTF processes", "RTF in-process",
-                    "processes / in-process wall", "CPU ms/step stepping, proc / in-proc", "CPU ms/step per UAV process",
+                    "RTF, UAVs in 4 processes (RSS a process)", "processes / in-process wall", "CPU ms/step stepping, proc / in-proc", "CPU ms/step per UAV process",
                     "CPU ms/step recorder", "RSS MB per UAV (max)", "RSS MB world", "RSS MB recorder",
                     "RSS MB in-process", "command to first step (s)", "violations"], rows))
     L.append("")
@@ -384,7 +317,9 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
              "UAV, so the work per step grows as the square of the fleet; with a ring, two neighbours each. "
              "RSS is each process's peak resident set, its own VmHWM (not ru_maxrss, which Linux carries over exec "
              "from the spawning supervisor; Zenoh shared memory is off by default: each sender's pool was mapped into "
-             "every receiver).")
+             "every receiver). \"UAVs in 4 processes\": the same fleet with `setfleet run --uavs-per-process` a quarter of "
+             "the fleet (4 UAV processes), each UAV still its own actor with its own keys (the same log); on two cores "
+             "one process a UAV costs more in switching than the UAVs' work.")
 
     # -- long run --
     if lr is not None:
@@ -459,6 +394,9 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
         x0, y0, x1, y1 = big["sc"].bounds
         trows.append([f"{big['uavs']} UAVs on {(x1 - x0) / 1000:g} x {(y1 - y0) / 1000:g} km ({big['graph']} graph), >= {target:g}x realtime",
                       fmt_rtf(big["rtf_proc"]) + "x", _verdict(big["rtf_proc"], target, True)])
+        if big["per_process"]:
+            trows.append([f"the same, its UAVs in 4 processes ({big['per_process']} each)",
+                          fmt_rtf(big["rtf_hosted"]) + "x", _verdict(big["rtf_hosted"], target, True)])
         trows.append([f"{big['uavs']} UAVs ({big['graph']} graph), < {TARGET_RSS_UAV_MB:g} MB resident per UAV process",
                       fmt(big["rss_uav"], ".0f") + " MB", _verdict(big["rss_uav"], TARGET_RSS_UAV_MB, False)])
     if lr is not None:
@@ -478,7 +416,7 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
     L.append("")
     L.append(f"Plots: {plots / 'scaling.png'}" + (f", {plots / 'cost_per_step.png'}" if lr is not None else ""))
     try:
-        plot_scaling(srows, plots / "scaling.png")
+        plot_scaling(srows, plots / "scaling.png", TARGET_RTF_24, TARGET_RSS_UAV_MB)
         if lr is not None:
             plot_long(lr, plots / "cost_per_step.png")
     except Exception as exc:  # a plot must not lose the table
