@@ -100,7 +100,7 @@ def run(scenario: Scenario, out: str | Path | None = None, *, executor: str = "i
         spawn: bool = False, rerun_connect: str | None = None, listen: Sequence[str] = (),
         connect: Sequence[str] = (), config: str | None = None, mode: str | None = None,
         hosts: "int | str | HostPlan | None" = None, router_restarts: int | None = None,
-        uavs_per_process: int = 1) -> RunResult:
+        uavs_per_process: int | str = 1) -> RunResult:
     """Run ``scenario`` into ``out`` (default ``runs/<name>``) and audit its log.
 
     ``executor``: ``"inprocess"`` (every actor in this process, deterministic) or
@@ -112,8 +112,8 @@ def run(scenario: Scenario, out: str | Path | None = None, *, executor: str = "i
     behind its own Zenoh router (a number of hosts on 127.0.0.1, a hosts file, or a
     :class:`HostPlan`; see :mod:`setfleet.tools.runtime.hosts`), ``router_restarts``
     how many times a router that dies is started again. ``uavs_per_process``: UAVs
-    hosted by each UAV process (default 1; more for large fleets on few cores, see
-    :func:`setfleet.tools.runtime.supervisor.uav_groups`). Raises :class:`ScenarioError` before anything
+    hosted by each UAV process (default 1; more, or ``"auto"``, for large fleets on few
+    cores, see :func:`setfleet.tools.runtime.supervisor.uav_groups`). Raises :class:`ScenarioError` before anything
     starts if the scenario's planner cannot be built, :class:`SupervisorError` if the
     fleet fails.
     """

@@ -25,6 +25,15 @@ def _scenario_from_args(args) -> "Scenario":  # noqa: F821
     )
 
 
+def _per_process(text: str) -> int | str:
+    if text == "auto":
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'auto' or a number of UAVs, got {text!r}") from None
+
+
 def add_run_flags(p: argparse.ArgumentParser) -> None:
     """The Zenoh flags of every process, which ``setfleet run`` passes on, and the run id."""
     add_zenoh_flags(p)
@@ -32,8 +41,9 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--hosts", metavar="N|FILE",
                    help="spread the fleet over N hosts on 127.0.0.1, or the hosts of a TOML file, each behind its "
                         "own Zenoh router (docs/hosts.md)")
-    p.add_argument("--uavs-per-process", type=int, default=1, metavar="K",
-                   help="host K UAVs in each UAV process (default 1; for fleets larger than the cores, README: Speed)")
+    p.add_argument("--uavs-per-process", type=_per_process, default=1, metavar="K|auto",
+                   help="host K UAVs in each UAV process (default 1; auto: two UAV processes a core; for fleets "
+                        "larger than the cores, README: Speed)")
     p.add_argument("--router-restarts", type=int, metavar="N",
                    help="with --hosts: start a router that dies again up to N times (default 3)")
 

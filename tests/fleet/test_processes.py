@@ -290,6 +290,8 @@ def test_uavs_per_process_refuses_what_it_cannot_do(tmp_path):
     plain = scenario_file(tmp_path, steps=10)
     r = run(["run", str(plain), "--out", str(tmp_path / "z"), "--quiet", "--uavs-per-process", "0"])
     assert r.returncode == 2 and "at least 1" in r.stderr
+    r = run(["run", str(plain), "--out", str(tmp_path / "z"), "--quiet", "--uavs-per-process", "many"])
+    assert r.returncode == 2 and "'auto' or a number" in r.stderr
     r = run(["run", str(plain), "--out", str(tmp_path / "i"), "--quiet", "--executor", "inprocess", "--uavs-per-process", "2"])
     assert r.returncode == 2 and "processes" in r.stderr
     # The UAV process itself: an id twice, or one the scenario has not.

@@ -1,0 +1,100 @@
+"""The Zenoh bus with several actors in one process: real sessions on 127.0.0.1."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import Counter
+
+from setfleet.protocol.bus import Actor
+from setfleet.protocol.net import free_port
+from setfleet.protocol.zenoh_bus import ZenohBus, ZenohOptions
+
+N = 5  # messages each actor sends
+
+
+class Chatter(Actor):
+    """Publishes N numbered messages on ``chat/<me>`` once every other chatter is up, and
+    is done once it holds N from each of them."""
+
+    def __init__(self, me: str, others: list[str]):
+        super().__init__()
+        self.name, self.me, self.others = f"chat-{me}", me, others
+        self.got: Counter[tuple[str, bytes]] = Counter()
+
+    def subscriptions(self) -> list[str]:
+        return [f"chat/{o}" for o in self.others]
+
+    def required_peers(self) -> list[str]:
+        return [f"chat-{o}" for o in self.others]
+
+    def start(self, out) -> None:
+        for i in range(N):
+            out.publish(f"chat/{self.me}", f"{self.me}:{i}".encode())
+
+    def on_message(self, key: str, payload: bytes, out) -> None:
+        self.got[(key, payload)] += 1
+
+    @property
+    def done(self) -> bool:
+        return sum(self.got.values()) >= N * len(self.others)
+
+
+def _run(buses: list[ZenohBus]) -> None:
+    threads = [threading.Thread(target=b.run, daemon=True) for b in buses]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(30)
+    for b in buses:
+        b.stop.set()
+    assert not any(t.is_alive() for t in threads)
+
+
+def test_co_hosted_actors_hear_each_other_and_the_rest_once_each():
+    """Two actors on one bus, one on another: each message reaches each subscriber
+    exactly once, signed, whether it crossed the wire or stayed in the process, and
+    each actor counts what it published itself."""
+    port = free_port()
+    secret = b"k" * 32
+    a, b, c = Chatter("a", ["b", "c"]), Chatter("b", ["a", "c"]), Chatter("c", ["a", "b"])
+    hub = ZenohBus([a, b], "bus-test", ZenohOptions([f"tcp/127.0.0.1:{port}"], []), secret, startup_timeout_s=20)
+    lone = ZenohBus(c, "bus-test", ZenohOptions([], [f"tcp/127.0.0.1:{port}"]), secret, startup_timeout_s=20)
+    _run([hub, lone])
+    for actor in (a, b, c):
+        want = Counter({(f"chat/{o}", f"{o}:{i}".encode()): 1 for o in actor.others for i in range(N)})
+        assert actor.got == want, actor.name
+        assert actor.published == N and not actor.rejected
+    assert hub.unauthenticated == lone.unauthenticated == 0
+
+
+class Shouter(Chatter):
+    """A chatter done once it has sent its N."""
+
+    @property
+    def done(self) -> bool:
+        return self.published >= N
+
+
+def test_a_co_hosted_actor_refuses_what_is_not_signed_for_the_run():
+    """The actors of a bus hold one key; a peer signing with another is refused by each
+    of them, counted, and nothing it sent is taken."""
+    port = free_port()
+    a, b = Chatter("a", ["b", "x"]), Chatter("b", ["a", "x"])
+    x = Shouter("x", ["a", "b"])
+    hub = ZenohBus([a, b], "bus-test2", ZenohOptions([f"tcp/127.0.0.1:{port}"], []), b"k" * 32, startup_timeout_s=20)
+    stranger = ZenohBus(x, "bus-test2", ZenohOptions([], [f"tcp/127.0.0.1:{port}"]), b"z" * 32, startup_timeout_s=20)
+    threads = [threading.Thread(target=bus.run, daemon=True) for bus in (hub, stranger)]
+    for t in threads:
+        t.start()
+    threads[1].join(30)
+    deadline = time.monotonic() + 20
+    while (a.rejected["x"] < N or b.rejected["x"] < N or len(a.got) < N or len(b.got) < N) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    hub.stop.set()
+    threads[0].join(30)
+    assert not any(t.is_alive() for t in threads)
+    assert a.got == Counter({("chat/b", f"b:{i}".encode()): 1 for i in range(N)})
+    assert b.got == Counter({("chat/a", f"a:{i}".encode()): 1 for i in range(N)})
+    assert a.rejected["x"] == N and b.rejected["x"] == N
+    assert hub.unauthenticated == 2 * N
