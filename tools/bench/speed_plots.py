@@ -2,16 +2,13 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
 from pathlib import Path
 
 from setfleet.agents.node import MAX_SET_VERTICES, MAX_TARGET_VERTICES
 
-if TYPE_CHECKING:
-    from setfleet.tools.bench.speed_report import LongRun
 
-
-def plot_long(lr: LongRun, path: Path) -> None:
+def plot_long(lr, path: Path) -> None:
+    """The long run's cost and vertex counts per step (``lr``: a :class:`~setfleet.tools.bench.speed_report.LongRun`)."""
     import matplotlib
 
     matplotlib.use("Agg")

@@ -39,6 +39,10 @@ from setfleet.tools.runtime.progress import StepBar
 from setfleet.protocol.scenario import Scenario
 
 STALL_TIMEOUT_S = 30.0
+# Before the first state the processes are still importing and linking up, all at once:
+# 50 of them took 28.6 s to the first step on 2 slow cores, and a second such run hit the
+# stall timeout. So the wait for the first state grows with the processes spawned.
+STARTUP_S_PER_PROCESS = 1.0
 KILL_GRACE_S = 0.2  # between a UAV halting (or pausing) and its SIGKILL (or SIGSTOP)
 _STEP = re.compile(rb'^\{"step":(\d{1,9}),')  # our encoders put the step first
 ESCALATION_S = (3.0, 2.0)  # after SIGINT, after SIGTERM
@@ -406,9 +410,10 @@ def _supervise(sc: Scenario, run_id: str, procs: list[Proc], own: ZenohOptions, 
                 # is stopped by _shutdown, in order, with what is in its queue.
                 bar.update(sc.steps - 1)
                 return None
-            if time.monotonic() - last_progress > STALL_TIMEOUT_S and not any(p.stopped for p in procs):
+            limit = STALL_TIMEOUT_S + (0.0 if steps_seen else STARTUP_S_PER_PROCESS * len(procs))
+            if time.monotonic() - last_progress > limit and not any(p.stopped for p in procs):
                 seen = ", ".join(f"uav {u} at {k}" for u, k in sorted(steps_seen.items())) or "nothing"
-                return f"no progress for {STALL_TIMEOUT_S:.0f} s (states seen: {seen}); see the logs in {procs[0].log_path.parent}"
+                return f"no progress for {limit:.0f} s (states seen: {seen}); see the logs in {procs[0].log_path.parent}"
 
 
 @contextlib.contextmanager
