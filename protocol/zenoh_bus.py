@@ -171,12 +171,8 @@ class ZenohBus:
         self.inbox.put(("peer", str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT, None, None))
 
     # --- the outbox -------------------------------------------------------------------
-    def publish(self, rest: str, payload: bytes) -> None:
-        """Publish for the bus's first actor (one actor per process)."""
-        self.put(rest, payload)
-        self.actor.published += 1
-
     def put(self, rest: str, payload: bytes) -> None:
+        """Publish on a relative key (each actor's :class:`_Outbox` counts its own)."""
         full = keys.full(self.run_id, rest)
         pub = self.publishers.get(full)
         if pub is None:

@@ -37,7 +37,7 @@ from setfleet.tools.runtime.progress import StepBar
 from setfleet.tools.runtime.supervisor import LaunchError, SupervisorError, uav_groups
 
 __all__ = [
-    "HostPlan", "HostsError", "Plan", "PlanContext", "Planner", "ProtocolError", "RunResult", "Scenario", "ScenarioError", "SetfleetError",
+    "HostPlan", "HostsError", "LaunchError", "Plan", "PlanContext", "Planner", "ProtocolError", "RunResult", "Scenario", "ScenarioError", "SetfleetError",
     "SupervisorError", "builtin_names", "load_scenario", "rollout", "run",
 ]
 

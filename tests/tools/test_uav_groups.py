@@ -39,3 +39,15 @@ def test_groups_refuse_faults_that_stop_a_uav_and_host_plans():
         uav_groups(freezing, 2)
     with pytest.raises(LaunchError, match="--hosts"):
         uav_groups(load_scenario("paper-static"), 2, hosts=True)
+
+
+def test_the_api_refuses_groups_before_anything_starts(tmp_path):
+    from setfleet.tools import api
+
+    sc = api.load_scenario("paper-static", steps=3)
+    with pytest.raises(api.LaunchError, match="processes"):
+        api.run(sc, tmp_path / "r", executor="inprocess", uavs_per_process=2)
+    killing = api.load_scenario("paper-static", steps=3, **{"faults.kills": [{"uav": 0, "at_step": 1}]})
+    with pytest.raises(api.LaunchError, match="one UAV per process"):
+        api.run(killing, tmp_path / "k", executor="processes", uavs_per_process=3)
+    assert not (tmp_path / "r").exists() and not (tmp_path / "k").exists()
