@@ -139,6 +139,7 @@ class SweepPlanner(Planner):
         self.unseen_later: tuple[int, np.ndarray] | None = None  # (pass, lane cells no later pass sees)
         self.goal: tuple | None = None  # the view last pursued (diagnostics)
         self.views = Views(scenario, self.model, self.grid, self.fovs, min(self.half_across, self.half_along), self.radius)
+        self.views.warm()
         self.mode = "sweep"
         self.last: dict = {}
 

@@ -42,7 +42,9 @@ sets, the team from the poses its neighbours published.
 
 from __future__ import annotations
 
+import json
 import math
+from collections import OrderedDict
 
 import numpy as np
 import shapely
@@ -63,6 +65,28 @@ TENTATIVE_WEIGHT = 20.0  # ... each cell of one worth this many of Zbar's
 TENTATIVE_GROW_M = 3.0  # ... rasterised grown by this (a cell's half-diagonal): every cell it touches
 SPECK_M2 = 0.1  # a tentative set smaller than this is valued only at the views that exactly clear it ...
 SPECK_SHARE = 0.75  # ... and only those that clear nearly as much of it, around them, as the best
+WARM_MAX_VIEWS = 5000  # a lattice this small is computed before the first step (a 500 m town: 3,969)
+
+
+_LATTICES: "OrderedDict[str, dict[tuple[int, int], np.ndarray]]" = OrderedDict()
+LATTICES_KEPT = 4  # maps whose lattices a process keeps (a quality bench runs many towns)
+
+
+def _lattice(scenario: Scenario, grid: Grid, reach: float) -> dict[tuple[int, int], np.ndarray]:
+    """The cells each view sees, one dict for every planner of this process that flies
+    the same map (in-process runs, UAVs hosted together, a bench's seeds): what a view
+    sees depends on the map, the camera, the altitude, the raster and the reach only,
+    never on the UAV, so planners that share it decide exactly as apart."""
+    d = scenario.data
+    sig = json.dumps([d["area"], d["obstacles"], d["sensor"]["fov_full_angle_rad"], d["uavs"]["altitude_m"],
+                      grid.cell, list(scenario.bounds), reach], sort_keys=True)
+    hit = _LATTICES.get(sig)
+    if hit is None:
+        hit = _LATTICES[sig] = {}
+        if len(_LATTICES) > LATTICES_KEPT:
+            _LATTICES.popitem(last=False)
+    _LATTICES.move_to_end(sig)
+    return hit
 
 
 class Views:
@@ -80,7 +104,7 @@ class Views:
         wx, wy = scenario.sensor.noise_box_m
         self.box_area = 4.0 * wx * wy
         self.free_area = scenario.free_space.area
-        self.seen: dict[tuple[int, int], np.ndarray] = {}  # flat cell indices a view sees
+        self.seen = _lattice(scenario, grid, reach)  # flat cell indices a view sees (shared, see _lattice)
         self.speck_views: dict[tuple, float] = {}  # (speck's WKB, view x, view y) -> the share of it the view clears
         span = math.ceil(reach / VIEW_SPACING_M) + 1
         # A view sees a block of the mask when they are within a footprint's reach (and
@@ -108,6 +132,23 @@ class Views:
             out = (rr[keep] * g.cols + cc[keep]).astype(np.int64)
         self.seen[key] = out
         return out
+
+    def warm(self) -> int:
+        """What every view of the lattice sees, computed now (at start-up, from the map
+        alone) rather than at the step that first asks: on paper-static the views were
+        computed during the run, the largest part of the planner's CPU. A lattice larger
+        than ``WARM_MAX_VIEWS`` stays lazy; one another planner of the process has
+        computed is there already. Returns the views computed."""
+        xmin, ymin, xmax, ymax = self.scenario.bounds
+        kx = range(math.ceil(xmin / VIEW_SPACING_M), math.floor(xmax / VIEW_SPACING_M) + 1)
+        ky = range(math.ceil(ymin / VIEW_SPACING_M), math.floor(ymax / VIEW_SPACING_M) + 1)
+        if len(kx) * len(ky) > WARM_MAX_VIEWS:
+            return 0
+        n = len(self.seen)
+        for i in kx:
+            for j in ky:
+                self.view((i, j))
+        return len(self.seen) - n
 
     def candidates(self, mask: np.ndarray) -> list[tuple[int, int]]:
         """View positions (lattice keys) within a footprint's reach of a cell of the
