@@ -135,7 +135,8 @@ class SweepPlanner(Planner):
         self.holds = self.lat + self.swath + 1e-6 >= (self.lane[1] - self.lane[0]) + 2 * LANE_OVERLAP_M
         self.tracking: int | None = None  # the target this UAV tracks (diagnostics)
         self.pass_index = 0
-        self.pass_sight: list[np.ndarray] | None = None  # what each pass will see, made when first needed
+        # What each pass will see (static targets), made from the map before the first step.
+        self.pass_sight: list[np.ndarray] | None = None if self.moving else self._pass_views()
         self.unseen_later: tuple[int, np.ndarray] | None = None  # (pass, lane cells no later pass sees)
         self.goal: tuple | None = None  # the view last pursued (diagnostics)
         self.views = Views(scenario, self.model, self.grid, self.fovs, min(self.half_across, self.half_along), self.radius)
