@@ -206,6 +206,30 @@ def test_view_candidates_and_detour_lattice_are_the_brute_force_ones():
         assert (r0[k], r1[k], c0[k], c1[k]) == g.window_of((x - views.reach, y - views.reach, x + views.reach, y + views.reach))
 
 
+def test_the_view_lattice_is_made_before_the_first_step_and_shared_by_one_map(monkeypatch):
+    """Every view of a 500 m town is computed when the planner is made; a second planner
+    of the same map takes the same lattice, one of another map (or of the same map with
+    another camera) its own; and a lattice computed lazily, view by view, holds the
+    same cells."""
+    from setfleet.agents.planners import views as V
+    sc = load_scenario("paper-static")
+    V._LATTICES.clear()
+    a, b = SweepPlanner(sc, 0), SweepPlanner(sc, 2)
+    assert a.views.seen is b.views.seen and len(a.views.seen) == 63 * 63
+    other = copy.deepcopy(sc.data)
+    other["sensor"]["fov_full_angle_rad"] = [0.6, 0.6]
+    c = SweepPlanner(from_dict(other), 0)
+    assert c.views.seen is not a.views.seen
+    monkeypatch.setattr(V, "WARM_MAX_VIEWS", 0)
+    V._LATTICES.clear()
+    lazy = SweepPlanner(sc, 1)
+    assert len(lazy.views.seen) == 0
+    for key in [(0, 0), (31, 31), (12, 40), (62, 5), (25, 17)]:
+        assert np.array_equal(lazy.views.view(key), a.views.seen[key]), key
+    moving = SweepPlanner(load_scenario("bare-square"), 0)
+    assert moving.pass_sight is None  # passes only with static targets
+
+
 def test_pursuit_goes_for_what_is_left():
     """Nothing left in the lane but a pocket far away: the UAV heads for it."""
     sc = field(2)
