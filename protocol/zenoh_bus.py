@@ -134,7 +134,8 @@ class ZenohBus:
     the messages on the wire are those of one process per UAV. What one co-hosted
     actor publishes goes on the wire as ever, and to the others straight into the
     inbox, signed the same; their subscribers take remote samples only, so nothing comes
-    twice (Zenoh's own delivery within a session costs as much as a remote one).
+    twice (against Zenoh's own delivery within the session: 48 UAVs in 4 processes 0.65 ->
+    0.69-0.71 x realtime, 24 within the noise; README, *Speed*).
     """
 
     def __init__(self, actor: Actor | list[Actor], run_id: str, opts: ZenohOptions, secret: bytes | None = None,
