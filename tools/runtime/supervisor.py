@@ -33,16 +33,24 @@ import zenoh
 from setfleet.protocol import keys
 from setfleet.protocol.errors import SetfleetError
 from setfleet.protocol.net import free_port
-from setfleet.protocol.zenoh_bus import CLOSE_S, RUN_KEY_ENV, ZenohOptions, close_within, session_config
+from setfleet.protocol.zenoh_bus import CLOSE_S, RUN_KEY_ENV, STARTUP_TIMEOUT_S, ZenohOptions, close_within, session_config
 from setfleet.tools.runtime.hosts import ROUTER_RESTARTS, HostPlan, HostWatch, router_argv, wait_listening
 from setfleet.tools.runtime.progress import StepBar
 from setfleet.protocol.scenario import Scenario
 
 STALL_TIMEOUT_S = 30.0
 # Before the first state the processes are still importing and linking up, all at once:
-# 50 of them took 28.6 s to the first step on 2 slow cores, and a second such run hit the
-# stall timeout. So the wait for the first state grows with the processes spawned.
+# 50 of them took 28.6 s to the first step on 2 slow cores, a second such run hit the
+# stall timeout, and in a third three UAVs gave up waiting for a neighbour after their
+# own 30 s and started without it, which made it another run. So each process waits for
+# its peers 30 s plus this much a process spawned, and the supervisor as long again as
+# its stall timeout until every UAV has stepped.
 STARTUP_S_PER_PROCESS = 1.0
+
+
+def startup_timeout_s(processes: int) -> float:
+    """How long each process of a fleet of ``processes`` waits for its peers."""
+    return STARTUP_TIMEOUT_S + STARTUP_S_PER_PROCESS * processes
 KILL_GRACE_S = 0.2  # between a UAV halting (or pausing) and its SIGKILL (or SIGSTOP)
 _STEP = re.compile(rb'^\{"step":(\d{1,9}),')  # our encoders put the step first
 ESCALATION_S = (3.0, 2.0)  # after SIGINT, after SIGTERM
@@ -140,6 +148,9 @@ def plan_processes(sc: Scenario, out: Path, run_id: str, args) -> tuple[list[Pro
         hub_listen = [f"tcp/127.0.0.1:{free_port()}"]
     connect = ([] if client else hub_listen[:1]) + user_connect
 
+    groups = uav_groups(sc, getattr(args, "uavs_per_process", 1))
+    wait_s = startup_timeout_s(2 + len(groups))
+
     def common(name: str, listen: list[str], conn: list[str]) -> list[str]:
         a = ["--scenario", str(scen_path), "--run-id", run_id, "--stats", str(out / "stats" / f"{name.replace('/', '-')}.json")]
         for e in listen:
@@ -154,7 +165,7 @@ def plan_processes(sc: Scenario, out: Path, run_id: str, args) -> tuple[list[Pro
             a += ["--realtime", repr(sc.period_s * getattr(args, "time_scale", 1.0))]
         # Nobody starts before the supervisor's session is linked to it: the kills and
         # freezes it carries out hang on seeing every UAV's messages.
-        return a + ["--require", "supervisor"]
+        return a + ["--require", "supervisor", "--startup-timeout", repr(wait_s)]
 
     py = sys.executable
     procs = [Proc("world", [py, "-m", "setfleet.world", *common("world", hub_listen, user_connect)], True)]
@@ -166,7 +177,7 @@ def plan_processes(sc: Scenario, out: Path, run_id: str, args) -> tuple[list[Pro
         rerun.append("--no-rrd")
     procs.append(Proc("recorder", [py, "-m", "setfleet.tools.runtime.recorder", "--out", str(out), "--until-stopped", *rerun,
                                    *common("recorder", [], connect)], True))
-    for group in uav_groups(sc, getattr(args, "uavs_per_process", 1)):
+    for group in groups:
         if len(group) == 1:
             name = f"uav/{group[0]}"
             procs.append(Proc(name, [py, "-m", "setfleet.agents", "--uav", str(group[0]), *common(name, [], connect)], False))
@@ -193,7 +204,7 @@ def plan_hosts(sc: Scenario, out: Path, scen_path: Path, run_id: str, args, plan
             a += ["--config", config]
         if getattr(args, "realtime", False):
             a += ["--realtime", repr(sc.period_s * getattr(args, "time_scale", 1.0))]
-        return a + ["--require", "supervisor"]
+        return a + ["--require", "supervisor", "--startup-timeout", repr(startup_timeout_s(2 + len(plan.hosts) + sc.uavs.count))]
 
     procs.append(Proc("world", [py, "-m", "setfleet.world", *common("world")], True, host=plan.ground.name))
     procs.append(Proc("recorder", [py, "-m", "setfleet.tools.runtime.recorder", "--out", str(out), "--until-stopped", "--no-rrd",
@@ -410,7 +421,9 @@ def _supervise(sc: Scenario, run_id: str, procs: list[Proc], own: ZenohOptions, 
                 # is stopped by _shutdown, in order, with what is in its queue.
                 bar.update(sc.steps - 1)
                 return None
-            limit = STALL_TIMEOUT_S + (0.0 if steps_seen else STARTUP_S_PER_PROCESS * len(procs))
+            # Until every UAV has stepped, one may still be waiting for its peers.
+            everyone = sc.uavs.count - sum(1 for at in kills.values() if at == 0)
+            limit = STALL_TIMEOUT_S + (0.0 if len(steps_seen) >= everyone else startup_timeout_s(len(procs)))
             if time.monotonic() - last_progress > limit and not any(p.stopped for p in procs):
                 seen = ", ".join(f"uav {u} at {k}" for u, k in sorted(steps_seen.items())) or "nothing"
                 return f"no progress for {limit:.0f} s (states seen: {seen}); see the logs in {procs[0].log_path.parent}"
