@@ -1,12 +1,12 @@
 """``setfleet run``: the fleet as OS processes over Zenoh, launched and stopped in order.
 
 A declarative list of processes (world, recorder, one per UAV, or one per group of
-UAVs with ``--uavs-per-process``) and a small runner, in the manner of ros2 launch. Children are spawned with subprocess before the supervisor
-opens its own Zenoh session (never a fork after Zenoh is open), each in its own
-session so a Ctrl-C reaches the supervisor alone, which then stops them in order:
-UAVs and world first, the recorder last, escalating SIGINT, SIGTERM, SIGKILL. The
-world and the recorder are required: their death ends the run with an error. A UAV's
-death is a fault the fleet survives. Kills and freezes of ``[faults]`` are carried out
+UAVs with ``--uavs-per-process``) and a small runner, in the manner of ros2 launch.
+Children are spawned with subprocess before the supervisor opens its own Zenoh session
+(never a fork after Zenoh is open), each in its own session so a Ctrl-C reaches the
+supervisor alone, which then stops them in order: UAVs and world first, the recorder
+last, escalating SIGINT, SIGTERM, SIGKILL. The world and the recorder are required:
+their death ends the run with an error. A UAV's death is a fault the fleet survives. Kills and freezes of ``[faults]`` are carried out
 here, when the UAV has published its fused sets of the step before.
 """
 
@@ -46,16 +46,16 @@ STALL_TIMEOUT_S = 30.0
 # its peers 30 s plus this much a process spawned, and the supervisor as long again as
 # its stall timeout until every UAV has stepped.
 STARTUP_S_PER_PROCESS = 1.0
-
-
-def startup_timeout_s(processes: int) -> float:
-    """How long each process of a fleet of ``processes`` waits for its peers."""
-    return STARTUP_TIMEOUT_S + STARTUP_S_PER_PROCESS * processes
 KILL_GRACE_S = 0.2  # between a UAV halting (or pausing) and its SIGKILL (or SIGSTOP)
 _STEP = re.compile(rb'^\{"step":(\d{1,9}),')  # our encoders put the step first
 ESCALATION_S = (3.0, 2.0)  # after SIGINT, after SIGTERM
 RECORDER_FINISH_S = 120.0  # after the last step, for the recorder to empty its queue
 ROUTER_UP_S = 10.0  # for a host's router to accept connections
+
+
+def startup_timeout_s(processes: int) -> float:
+    """How long each process of a fleet of ``processes`` waits for its peers."""
+    return STARTUP_TIMEOUT_S + STARTUP_S_PER_PROCESS * processes
 
 
 class SupervisorError(SetfleetError, RuntimeError):
