@@ -34,7 +34,8 @@ from setfleet.tools.runlog.mcaplog import iter_messages
 from setfleet.tools.runtime.hosts import HostPlan, HostsError
 from setfleet.tools.runtime.hosts import resolve as resolve_hosts
 from setfleet.tools.runtime.progress import StepBar
-from setfleet.tools.runtime.supervisor import LaunchError, SupervisorError, uav_groups
+from setfleet.tools.runtime.groups import LaunchError, uav_groups
+from setfleet.tools.runtime.supervisor import SupervisorError
 
 __all__ = [
     "HostPlan", "HostsError", "LaunchError", "Plan", "PlanContext", "Planner", "ProtocolError", "RunResult", "Scenario", "ScenarioError", "SetfleetError",
@@ -113,7 +114,7 @@ def run(scenario: Scenario, out: str | Path | None = None, *, executor: str = "i
     :class:`HostPlan`; see :mod:`setfleet.tools.runtime.hosts`), ``router_restarts``
     how many times a router that dies is started again. ``uavs_per_process``: UAVs
     hosted by each UAV process (default 1; more, or ``"auto"``, for large fleets on few
-    cores, see :func:`setfleet.tools.runtime.supervisor.uav_groups`). Raises :class:`ScenarioError` before anything
+    cores, see :func:`setfleet.tools.runtime.groups.uav_groups`). Raises :class:`ScenarioError` before anything
     starts if the scenario's planner cannot be built, :class:`SupervisorError` if the
     fleet fails.
     """

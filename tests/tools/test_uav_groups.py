@@ -6,8 +6,8 @@ import pytest
 
 from setfleet.protocol.scenario import load_scenario, with_overrides
 from setfleet.tools.bench.speed import fleet_scenario
-from setfleet.tools.runtime import supervisor
-from setfleet.tools.runtime.supervisor import LaunchError, uav_groups
+from setfleet.tools.runtime import groups
+from setfleet.tools.runtime.groups import LaunchError, uav_groups
 
 
 def test_groups_are_consecutive_and_cover_every_uav_once():
@@ -18,7 +18,7 @@ def test_groups_are_consecutive_and_cover_every_uav_once():
 
 
 def test_auto_is_two_uav_processes_a_core_and_one_uav_each_where_groups_cannot_go(monkeypatch):
-    monkeypatch.setattr(supervisor.os, "cpu_count", lambda: 2)
+    monkeypatch.setattr(groups.os, "cpu_count", lambda: 2)
     big = fleet_scenario(48, steps=5, graph="ring")
     assert [len(g) for g in uav_groups(big, "auto")] == [12, 12, 12, 12]
     assert uav_groups(load_scenario("paper-static"), "auto") == [[0], [1], [2]]  # 3 UAVs: one each
