@@ -130,6 +130,7 @@ class Views:
             rr, cc = rr + w.r0, cc + w.c0
             keep = np.hypot(g.xs[cc] - x, g.ys[rr] - y) <= self.reach
             out = (rr[keep] * g.cols + cc[keep]).astype(np.int64)
+        out.flags.writeable = False  # shared by the planners of the map (_lattice)
         self.seen[key] = out
         return out
 
