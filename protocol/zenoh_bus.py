@@ -300,10 +300,8 @@ class ZenohBus:
                 self._dispatch(st, item)
             else:
                 st.held.append(item)
-        for st in seats:
-            if st.started:
-                self._drain(seats)
-                break
+        if any(st.started for st in seats):
+            self._drain(seats)
 
     def _start(self, st: _Seat) -> None:
         if not st.awaited <= self.seen:

@@ -340,24 +340,24 @@ def main(args) -> int:
         files[name] = out / "scenarios" / f"{name}.toml"
         files[name].write_text(sc.to_toml(), encoding="utf-8")
 
-    jobs: list[tuple[str, str, str, Path]] = []  # (group, label, executor, out)
+    jobs: list[tuple[str, str, str, Path, int]] = []  # (group, label, executor, out, UAVs a UAV process)
     for name in papers:
         for r in range(repeat):
-            jobs.append((name, f"{name} #{r + 1}", "processes", out / "runs" / f"{name}-proc-{r + 1}"))
-            jobs.append((name, f"{name} #{r + 1}", "inprocess", out / "runs" / f"{name}-inproc-{r + 1}"))
+            jobs.append((name, f"{name} #{r + 1}", "processes", out / "runs" / f"{name}-proc-{r + 1}", 1))
+            jobs.append((name, f"{name} #{r + 1}", "inprocess", out / "runs" / f"{name}-inproc-{r + 1}", 1))
     for key, sc in scaled.items():
-        jobs.append((key, f"{sc.uavs.count} UAVs, {sc.comms.graph}", "processes", out / "runs" / f"{key}-proc"))
-        jobs.append((key, f"{sc.uavs.count} UAVs, {sc.comms.graph}", "inprocess", out / "runs" / f"{key}-inproc"))
+        jobs.append((key, f"{sc.uavs.count} UAVs, {sc.comms.graph}", "processes", out / "runs" / f"{key}-proc", 1))
+        jobs.append((key, f"{sc.uavs.count} UAVs, {sc.comms.graph}", "inprocess", out / "runs" / f"{key}-inproc", 1))
     hosted = {int(x) for x in (args.hosted_fleets if args.hosted_fleets is not None else ("" if quick else "12,24")).split(",") if x.strip()}
     for key, sc in scaled.items():
         if sc.uavs.count in hosted:
-            jobs.append((key, f"{sc.uavs.count} UAVs, {sc.comms.graph}, {HOSTED_PROCESSES} UAV processes", "processes", out / "runs" / f"{key}-hosted"))
+            jobs.append((key, f"{sc.uavs.count} UAVs, {sc.comms.graph}, {HOSTED_PROCESSES} UAV processes", "processes",
+                         out / "runs" / f"{key}-hosted", math.ceil(sc.uavs.count / HOSTED_PROCESSES)))
     runs: dict[str, list[Run]] = {}
     bar = tqdm(total=len(jobs) + (1 if long_steps else 0), desc="bench speed", unit="run",
                disable=True if args.no_progress else None, file=sys.stderr)
-    for group, label, executor, run_out in jobs:
+    for group, label, executor, run_out, per in jobs:
         bar.set_postfix_str(f"{label} {executor}")
-        per = math.ceil(scaled[group].uavs.count / HOSTED_PROCESSES) if run_out.name.endswith("-hosted") else 1
         runs.setdefault(group, []).append(run_cli(label, files[group], run_out, executor, args.config, per))
         bar.update(1)
     lr = None

@@ -64,7 +64,7 @@ def plot_scaling(rows: list[dict], path: Path, rtf_targets: dict[str, float], rs
         hosted = [r for r in rs if r.get("rtf_hosted")]
         if hosted:
             a.plot([r["uavs"] for r in hosted], [r["rtf_hosted"] for r in hosted], "D" + style, color="C4",
-                   label=f"UAVs in 4 processes, {g} graph")
+                   label=f"UAVs hosted together, {g} graph")
         b.plot(n, [r["rss_uav"] or float("nan") for r in rs], "o" + style, color="C0", label=f"UAV process (largest), {g}")
         b.plot(n, [r["rss_recorder"] or float("nan") for r in rs], "v" + style, color="C2", label=f"recorder, {g}")
         b.plot(n, [r["rss_inproc"] or float("nan") for r in rs], "s" + style, color="C1", label=f"in-process (whole fleet), {g}")

@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import statistics
 from dataclasses import dataclass, field
@@ -309,7 +310,7 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
             fmt(r["first"], ".2f"), fmt(r["violations"], "d"),
         ])
     L.append(table(["UAVs", "graph", "area", "targets", "buildings", "steps", "RTF processes", "RTF in-process",
-                    "RTF, UAVs in 4 processes (RSS a process)", "processes / in-process wall", "CPU ms/step stepping, proc / in-proc", "CPU ms/step per UAV process",
+                    "RTF, UAVs hosted together (UAVs and RSS a process)", "processes / in-process wall", "CPU ms/step stepping, proc / in-proc", "CPU ms/step per UAV process",
                     "CPU ms/step recorder", "RSS MB per UAV (max)", "RSS MB world", "RSS MB recorder",
                     "RSS MB in-process", "command to first step (s)", "violations"], rows))
     L.append("")
@@ -317,8 +318,8 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
              "UAV, so the work per step grows as the square of the fleet; with a ring, two neighbours each. "
              "RSS is each process's peak resident set, its own VmHWM (not ru_maxrss, which Linux carries over exec "
              "from the spawning supervisor; Zenoh shared memory is off by default: each sender's pool was mapped into "
-             "every receiver). \"UAVs in 4 processes\": the same fleet with `setfleet run --uavs-per-process` a quarter of "
-             "the fleet (4 UAV processes), each UAV still its own actor with its own keys (the same log); on two cores "
+             "every receiver). \"UAVs hosted together\": the same fleet with `setfleet run --uavs-per-process`, "
+             "each UAV still its own actor with its own keys (the same log); on two cores "
              "one process a UAV costs more in switching than the UAVs' work.")
 
     # -- long run --
@@ -395,7 +396,7 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
         trows.append([f"{big['uavs']} UAVs on {(x1 - x0) / 1000:g} x {(y1 - y0) / 1000:g} km ({big['graph']} graph), >= {target:g}x realtime",
                       fmt_rtf(big["rtf_proc"]) + "x", _verdict(big["rtf_proc"], target, True)])
         if big["per_process"]:
-            trows.append([f"the same, its UAVs in 4 processes ({big['per_process']} each)",
+            trows.append([f"the same, its UAVs in {math.ceil(big['uavs'] / big['per_process'])} processes ({big['per_process']} each)",
                           fmt_rtf(big["rtf_hosted"]) + "x", _verdict(big["rtf_hosted"], target, True)])
         trows.append([f"{big['uavs']} UAVs ({big['graph']} graph), < {TARGET_RSS_UAV_MB:g} MB resident per UAV process",
                       fmt(big["rss_uav"], ".0f") + " MB", _verdict(big["rss_uav"], TARGET_RSS_UAV_MB, False)])
