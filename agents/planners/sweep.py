@@ -266,17 +266,22 @@ class SweepPlanner(Planner):
         keys = self._detour_keys(pose)
         r0, r1, c0, c1 = self.grid.windows_of(keys * VIEW_SPACING_M, self.views.reach)
         above = self.grid.cell_area * (counts[r1, c1] - counts[r0, c1] - counts[r1, c0] + counts[r0, c0])
-        best = None
-        for k in map(tuple, keys[above >= DETOUR_MIN_M2].tolist()):
-            x, y = k[0] * VIEW_SPACING_M, k[1] * VIEW_SPACING_M
-            idx = self.views.view(k)
-            value = self.grid.cell_area * int(np.count_nonzero(flat[idx])) if len(idx) else 0
-            if value < DETOUR_MIN_M2:
-                continue
-            score = value / (self.views.travel(pose, x, y) + T0_S)
-            if best is None or score > best[0]:
-                best = (score, x, y)
-        return None if best is None else (best[1], best[2])
+        keys = keys[above >= DETOUR_MIN_M2]
+        if not len(keys):
+            return None
+        # What each view sees of the blind cells, all at once (one sum per view).
+        seen = [self.views.view(k) for k in map(tuple, keys.tolist())]
+        sizes = np.array([len(i) for i in seen], dtype=np.int64)
+        value = np.zeros(len(keys))
+        if sizes.any():
+            starts = np.concatenate([[0], np.cumsum(sizes[sizes > 0])[:-1]])
+            value[sizes > 0] = self.grid.cell_area * np.add.reduceat(flat[np.concatenate(seen)].astype(np.int64), starts)
+        worth = value >= DETOUR_MIN_M2
+        if not worth.any():
+            return None
+        xs, ys = keys[worth, 0] * VIEW_SPACING_M, keys[worth, 1] * VIEW_SPACING_M
+        i = int(np.argmax(value[worth] / (self.views.travel(pose, xs, ys) + T0_S)))  # ties: the first, in key order
+        return float(xs[i]), float(ys[i])
 
     def _detour_keys(self, pose: Pose) -> np.ndarray:
         """The view lattice within ``DETOUR_REACH_M`` of the UAV and inside the area, in
