@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from setfleet.agents.dynamics import Pose, step, wrap
+from setfleet.agents.dynamics import step, wrap
 from setfleet.agents.planners.base import Plan, PlanContext, Planner, rollout
 
 

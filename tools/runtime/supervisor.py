@@ -327,7 +327,8 @@ def _supervise(sc: Scenario, run_id: str, procs: list[Proc], own: ZenohOptions, 
                     hosts.on_token(name[len("alive/"):], sample.kind == zenoh.SampleKind.PUT)
 
             subs.append(session.liveliness().declare_subscriber(keys.full(run_id, "alive/**"), on_token, history=True))
-        token = session.liveliness().declare_token(keys.full(run_id, keys.alive("supervisor")))
+        # The supervisor's liveliness, held while it runs: a recorder that outlives it stops by itself.
+        subs.append(session.liveliness().declare_token(keys.full(run_id, keys.alive("supervisor"))))
         while True:
             try:
                 key, head = q.get(timeout=0.1)
