@@ -71,6 +71,10 @@ def test_bench_speed_quick_makes_the_table_and_audits_clean(tmp_path):
     assert not re.search(r"\| (processes|inprocess) \| \d+ \| \d+ \| [1-9]", md), "a run with violations"
     assert (out / "scaling.png").stat().st_size > 1000
     assert (out / "runs" / "paper-static-proc-1" / "log.mcap").is_file()
+    # issue 13 asks paper-static's 50 x of the default planner: run too, and in the targets
+    assert re.search(r"^\| paper-static-sweep \| 10 x 1 s \| \d", md, re.M)
+    assert re.search(r"\| the same with the default planner \(sweep; issue 13\) \| [0-9.]+x \| (met|MISSED) \|", md)
+    assert (out / "runs" / "paper-static-sweep-proc-1" / "log.mcap").is_file()
 
 
 def test_vertex_peaks_compare_the_largest_counts_early_and_late():

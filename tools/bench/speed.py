@@ -6,7 +6,9 @@ prints, in markdown (also written to ``OUT/speed.md``):
 
 - the realtime factor (steps x period / wall time of the stepping, from summary.json)
   and the start-up time to the first step, of paper-static and paper-moving, medians
-  over ``--repeat`` runs. The time from the command to the first step is measured here:
+  over ``--repeat`` runs, and paper-static again with the default planner when the
+  bench's is another (issue 13's target is the default's; processes only). The time
+  from the command to the first step is measured here:
   the supervisor writes ``scenario.toml`` in its run folder just before it takes the
   clock its ``startup_s`` counts from, so command -> first step = (mtime of that file -
   time the command was started) + startup_s;
@@ -332,6 +334,14 @@ def main(args) -> int:
     t_bench = time.perf_counter()
 
     papers = {name: paper_scenario(name, steps, args.planner) for name in args.scenarios.split(",") if name.strip()}
+    # Issue 13 asks paper-static's 50 x of the default planner, which plans at every step:
+    # run it too when the bench's planner is another (the lawnmower's runs measure the
+    # transport and the estimator alone).
+    default = load_scenario("paper-static").planner.kind
+    planners_only = set()
+    if "paper-static" in papers and args.planner != default:
+        planners_only.add(f"paper-static-{default}")
+        papers[f"paper-static-{default}"] = paper_scenario("paper-static", steps, default)
     graphs = [g for g in (args.scale_graphs or ("complete" if quick else "complete,ring")).split(",") if g.strip()]
     scale_steps = args.scale_steps if args.scale_steps is not None else (steps if quick else 40)
     scaled = {f"scale-{n}-{g}": fleet_scenario(n, scale_steps, args.planner, graph=g) for g in graphs for n in fleets}
@@ -344,6 +354,8 @@ def main(args) -> int:
     for name in papers:
         for r in range(repeat):
             jobs.append((name, f"{name} #{r + 1}", "processes", out / "runs" / f"{name}-proc-{r + 1}", 1))
+            if name in planners_only:
+                continue  # the planner's speed over Zenoh; the executors are compared on the runs above
             jobs.append((name, f"{name} #{r + 1}", "inprocess", out / "runs" / f"{name}-inproc-{r + 1}", 1))
     for key, sc in scaled.items():
         jobs.append((key, f"{sc.uavs.count} UAVs, {sc.comms.graph}", "processes", out / "runs" / f"{key}-proc", 1))

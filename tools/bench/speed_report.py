@@ -133,7 +133,9 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
     L: list[str] = []
     L.append("# setfleet bench speed")
     L.append("")
-    L.append(f"Planner {args.planner}; {repeat} run(s) of each paper scenario (medians); "
+    own = [n for n in papers if n.startswith("paper-static-")]
+    L.append(f"Planner {args.planner}" + (f" (and for {', '.join(own)}, the default planner, processes only)" if own else "")
+             + f"; {repeat} run(s) of each paper scenario (medians); "
              f"{os.cpu_count()} CPUs; load average {load0[0]:.1f} at the start, {load1[0]:.1f} at the end; "
              f"bench took {bench_s:.0f} s{' (--quick)' if args.quick else ''}. Host calibration (a fixed workload "
              f"outside setfleet, CPU s; higher is a slower host): {calib[0]:.3f} at the start, {calib[1]:.3f} at the end.")
@@ -378,7 +380,13 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
     st = [r for r in runs.get("paper-static", []) if r.executor == "processes"]
     rtf = median(r.rtf for r in st)
     first = median(r.first_step_s for r in st)
-    trows.append([f"paper-static, processes, >= {TARGET_RTF_STATIC:g}x realtime (T = 1 s)", fmt(rtf) + "x", _verdict(rtf, TARGET_RTF_STATIC, True)])
+    trows.append([f"paper-static, processes, >= {TARGET_RTF_STATIC:g}x realtime (T = 1 s), planner {args.planner}",
+                  fmt(rtf) + "x", _verdict(rtf, TARGET_RTF_STATIC, True)])
+    for name in papers:  # the default planner's runs, when the bench's planner is another (speed.main)
+        if name.startswith("paper-static-"):
+            dr = median(r.rtf for r in runs.get(name, []) if r.executor == "processes")
+            trows.append([f"the same with the default planner ({name[len('paper-static-'):]}; issue 13)", fmt(dr) + "x",
+                          _verdict(dr, TARGET_RTF_STATIC, True)])
     trows.append([f"paper-static, first step within {TARGET_FIRST_STEP_S:g} s of the command", fmt(first, ".2f") + " s",
                   _verdict(first, TARGET_FIRST_STEP_S, False)])
     for name in ("paper-static", "paper-moving"):
