@@ -338,9 +338,7 @@ def main(args) -> int:
     # run it too when the bench's planner is another (the lawnmower's runs measure the
     # transport and the estimator alone).
     default = load_scenario("paper-static").planner.kind
-    planners_only = set()
     if "paper-static" in papers and args.planner != default:
-        planners_only.add(f"paper-static-{default}")
         papers[f"paper-static-{default}"] = paper_scenario("paper-static", steps, default)
     graphs = [g for g in (args.scale_graphs or ("complete" if quick else "complete,ring")).split(",") if g.strip()]
     scale_steps = args.scale_steps if args.scale_steps is not None else (steps if quick else 40)
@@ -354,8 +352,8 @@ def main(args) -> int:
     for name in papers:
         for r in range(repeat):
             jobs.append((name, f"{name} #{r + 1}", "processes", out / "runs" / f"{name}-proc-{r + 1}", 1))
-            if name in planners_only:
-                continue  # the planner's speed over Zenoh; the executors are compared on the runs above
+            if papers[name].planner.kind != args.planner:
+                continue  # the default planner's speed over Zenoh; the executors are compared on the runs above
             jobs.append((name, f"{name} #{r + 1}", "inprocess", out / "runs" / f"{name}-inproc-{r + 1}", 1))
     for key, sc in scaled.items():
         jobs.append((key, f"{sc.uavs.count} UAVs, {sc.comms.graph}", "processes", out / "runs" / f"{key}-proc", 1))

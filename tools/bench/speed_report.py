@@ -133,7 +133,7 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
     L: list[str] = []
     L.append("# setfleet bench speed")
     L.append("")
-    own = [n for n in papers if n.startswith("paper-static-")]
+    own = [n for n, sc in papers.items() if sc.planner.kind != args.planner]  # the default planner's (speed.main)
     L.append(f"Planner {args.planner}" + (f" (and for {', '.join(own)}, the default planner, processes only)" if own else "")
              + f"; {repeat} run(s) of each paper scenario (medians); "
              f"{os.cpu_count()} CPUs; load average {load0[0]:.1f} at the start, {load1[0]:.1f} at the end; "
@@ -382,11 +382,10 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
     first = median(r.first_step_s for r in st)
     trows.append([f"paper-static, processes, >= {TARGET_RTF_STATIC:g}x realtime (T = 1 s), planner {args.planner}",
                   fmt(rtf) + "x", _verdict(rtf, TARGET_RTF_STATIC, True)])
-    for name in papers:  # the default planner's runs, when the bench's planner is another (speed.main)
-        if name.startswith("paper-static-"):
-            dr = median(r.rtf for r in runs.get(name, []) if r.executor == "processes")
-            trows.append([f"the same with the default planner ({name[len('paper-static-'):]}; issue 13)", fmt(dr) + "x",
-                          _verdict(dr, TARGET_RTF_STATIC, True)])
+    for name in own:
+        dr = median(r.rtf for r in runs.get(name, []) if r.executor == "processes")
+        trows.append([f"the same with the default planner ({papers[name].planner.kind}; issue 13)", fmt(dr) + "x",
+                      _verdict(dr, TARGET_RTF_STATIC, True)])
     trows.append([f"paper-static, first step within {TARGET_FIRST_STEP_S:g} s of the command", fmt(first, ".2f") + " s",
                   _verdict(first, TARGET_FIRST_STEP_S, False)])
     for name in ("paper-static", "paper-moving"):
