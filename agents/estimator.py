@@ -83,6 +83,7 @@ from typing import Iterable, Mapping
 import shapely
 from shapely.geometry.base import BaseGeometry
 
+from setfleet.agents import buildings as B
 from setfleet.agents import geometry as G
 from setfleet.protocol.messages import Layers
 from setfleet.world.sensor import FOV_MARGIN_M, cleared
@@ -139,12 +140,34 @@ class Motion:
     free: BaseGeometry = field(repr=False)  # area minus buildings: where targets can be
 
     def grow(self, g: BaseGeometry, steps: int = 1) -> BaseGeometry:
-        """g_k^Z applied ``steps`` times, as one dilation by steps x reach."""
+        """g_k^Z applied ``steps`` times, as one dilation by steps x reach, kept in the
+        area and out of every building that g does not hold whole.
+
+        A set the node predicts holds each building whole or not at all (its holes
+        filled: :mod:`setfleet.agents.holes`), and a building it holds whole is one that
+        meeting the free space F would only make a hole of again, for the wire to fill
+        once more (on a 48-UAV town, 288 holes a Zbar). So the grown set meets F's outer
+        boundary and loses the buildings g does not hold (their inner point outside g),
+        where it used to meet F itself. Outer: it takes out a subset of the buildings that
+        meeting F takes out, so it holds the meet with F, and every target; and its meet
+        with F is that meet. A set that holds part of a building (past the vertex cap's
+        simplification) may keep that part: larger, never smaller. A correction takes
+        out, with what the camera saw, the buildings its footprint meets (:func:`correct`),
+        so that a building held whole never outlives the ground around it."""
         if self.reach_m == 0 or g.is_empty or steps == 0:
             return g
         r = self.reach_m * steps
         grown = G.dilate_box(g, r) if self.perturbation == "box" else G.dilate_disk(g, r)
-        return G.intersect(grown, G.near(self.free, grown))
+        outer, holes = B.shape_of(self.free)
+        out = G.intersect(grown, G.near(outer, grown))
+        if holes is None:
+            return out
+        near = holes.meeting(grown)
+        if len(near):
+            out_of_g = near[~shapely.contains_xy(g, holes.xs[near], holes.ys[near])]
+            if len(out_of_g):
+                out = G.subtract(out, holes.union(out_of_g))
+        return out
 
 
 def initial(free: BaseGeometry, max_misses: int = 0, false_alarms: bool = False) -> SetEstimate:
@@ -191,28 +214,36 @@ def correct(
     detections: Iterable[tuple[int, BaseGeometry]],
     free: BaseGeometry | None = None,
     view: tuple[int, int] = (0, 0),
+    whole_buildings: bool = False,
 ) -> SetEstimate:
     """Eqs 8-11 for one UAV's visible FoV and its detections (target id, pre-image box).
 
     ``free`` bounds a box whose intersection with the prediction comes out empty (only a
     wrong prior can do that): the measurement alone is then what is known.
 
+    ``whole_buildings``: the prediction may hold buildings whole (moving targets,
+    :meth:`Motion.grow`); a view then also takes out the buildings its footprint meets,
+    and a box is cut without them.
+
     ``view`` (uav, step) names this correction's view; it matters only with false alarms
     expected (a tentative target detected in a second view is confirmed).
     """
     seen = cleared(fov, free) if free is not None else G.erode(fov, FOV_MARGIN_M)
+    cut_free = None
+    if free is not None and whole_buildings:
+        seen, cut_free = B.with_buildings(seen, free), free
     if not est.plain:
-        return _correct_layered(est, seen, dict(detections), free, view)
+        return _correct_layered(est, seen, dict(detections), free, view, cut_free)
     boxes = dict(detections)
     targets: dict[int, BaseGeometry] = {}
     for j, z in est.targets.items():
         if j in boxes:
-            targets[j] = _cut(z, boxes[j], free)  # eq 8
+            targets[j] = _cut(z, boxes[j], free, cut_free)  # eq 8
         else:
             targets[j] = G.subtract(z, seen)  # eq 10
     for j, b in boxes.items():
         if j not in est.targets:
-            targets[j] = _cut(est.undetected, b, free)  # eq 9
+            targets[j] = _cut(est.undetected, b, free, cut_free)  # eq 9
     return SetEstimate(targets, G.subtract(est.undetected, seen))  # eq 11
 
 
@@ -237,17 +268,19 @@ def _outside(s: BaseGeometry, c: BaseGeometry) -> BaseGeometry:
     return G.EMPTY if d is None else G.erode(d, G.EPS_M)
 
 
-def _cut_family(family: tuple[BaseGeometry, ...], b: BaseGeometry, free: BaseGeometry | None) -> tuple[BaseGeometry, ...]:
+def _cut_family(family: tuple[BaseGeometry, ...], b: BaseGeometry, free: BaseGeometry | None,
+                buildings: BaseGeometry | None = None) -> tuple[BaseGeometry, ...]:
     """Eqs 8-9 on every C_m; a box that misses C_q (a wrong prior) gives every C_m the
     measurement alone, which holds the target with M empty."""
-    out = _each(lambda g: G.intersect(g, b), family)
+    c = B.off_buildings(b, buildings)
+    out = _each(lambda g: G.intersect(g, c), family)
     if out[-1].is_empty:
         g = G.intersect(b, free) if free is not None else b
         return (g,) * len(family)
     return out
 
 
-def _correct_layered(est: SetEstimate, seen: BaseGeometry, boxes: dict, free, view) -> SetEstimate:
+def _correct_layered(est: SetEstimate, seen: BaseGeometry, boxes: dict, free, view, cut_free=None) -> SetEstimate:
     q = est.q
     tentative = None if est.tentative is None else dict(est.tentative)
     proven = set(est.proven_false)
@@ -255,7 +288,7 @@ def _correct_layered(est: SetEstimate, seen: BaseGeometry, boxes: dict, free, vi
     for j in est.targets:
         f = est.family(j, q)
         if j in boxes:
-            families[j] = _cut_family(f, boxes[j], free)  # eq 8
+            families[j] = _cut_family(f, boxes[j], free, cut_free)  # eq 8
             if tentative is not None and j in tentative and tentative[j] != view:
                 del tentative[j]  # a second view: a target
         else:
@@ -272,12 +305,12 @@ def _correct_layered(est: SetEstimate, seen: BaseGeometry, boxes: dict, free, vi
                 proven.add(j)  # a target not in D is in Zbar, and in its box
                 continue
             tentative[j] = view
-        families[j] = _cut_family(zbar, b, free)  # eq 9
+        families[j] = _cut_family(zbar, b, free, cut_free)  # eq 9
     return _assemble(families, _shift(zbar, seen), est, tentative, proven)  # eq 11
 
 
-def _cut(z: BaseGeometry, b: BaseGeometry, free: BaseGeometry | None) -> BaseGeometry:
-    out = G.intersect(z, b)
+def _cut(z: BaseGeometry, b: BaseGeometry, free: BaseGeometry | None, buildings: BaseGeometry | None = None) -> BaseGeometry:
+    out = G.intersect(z, B.off_buildings(b, buildings))
     if out.is_empty:
         return G.intersect(b, free) if free is not None else b
     return out

@@ -22,13 +22,15 @@ that is the meet), and where that is not a valid polygon it takes the meet with 
 overlay, an outer bound of it where GEOS fails (``geometry.intersect`` keeps the smaller
 operand, which holds the result).
 
-Prediction (moving targets) grows a fused set filled, then meets F, as it always did.
-That is the growth of the set itself: a filled hole h was a hole of S, so its border
-lies in S's closure, and a point of F within reach of h is within reach of that border
-(the segment to h leaves F through it), so within reach of S. It costs a third: 11 ms
-instead of 43 for a Zbar of a 48-UAV town, 1,471 vertices filled against 2,887. Static
-sets are not grown, and stay as they are. The UAV corrects and plans on sets inside
-F, as before.
+Prediction (moving targets) grows a fused set filled. Met with F, that is the growth
+of the set itself: a filled hole h was a hole of S, so its border lies in S's closure,
+and a point of F within reach of h is within reach of that border (the segment to h
+leaves F through it), so within reach of S. It costs a third: 11 ms instead of 43 for a
+Zbar of a 48-UAV town, 1,471 vertices filled against 2,887. The growth keeps the holes
+it grew from filled and takes out the other buildings only (``estimator.Motion.grow``),
+so the UAV corrects filled sets, and a view takes out whole the buildings it meets
+(``estimator.correct``): every set holds each building whole or not at all, which is
+what ``restore`` needs. Static sets are not grown, and stay inside F.
 """
 
 from __future__ import annotations

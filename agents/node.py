@@ -330,7 +330,8 @@ class UavActor(Actor):
             self.deadline = msg.deadline
         self.resync_lead = 2
         with self._timed("correct"):
-            self.local = E.correct(self.sets, self.fov, boxes, self.free, (self.uav, self.k))
+            self.local = E.correct(self.sets, self.fov, boxes, self.free, (self.uav, self.k),
+                                   whole_buildings=self.motion.reach_m > 0)
         with self._timed("encode"):
             self.wire = H.fill(self.local, self.holes)
             payload = self._estimate(Estimate, self._share()).encode()

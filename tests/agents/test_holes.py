@@ -111,17 +111,21 @@ def test_a_point_beside_a_wall_stays_in_a_fused_set():
 
 @settings(max_examples=40, deadline=None, derandomize=True)
 @given(towns(), st.sampled_from([0.5, 5.0, 15.0]), st.sampled_from(["disk", "box"]))
-def test_a_set_grown_filled_is_the_set_grown(town, reach, perturbation):
+def test_a_set_grown_filled_is_the_set_grown_within_the_free_space(town, reach, perturbation):
+    # The growth keeps a building the set held whole (filled) as it was, and takes out
+    # the others: within the free space it is the growth of the set itself, it holds it,
+    # and it holds each building whole or not at all.
     free, buildings, sets = town
     holes = Holes(free)
     motion = E.Motion(reach, perturbation, free)
     for s in sets:
         want, got = motion.grow(s), motion.grow(holes.fill(s))
-        assert got.symmetric_difference(want).area < 1e-6 * max(1.0, want.area)
+        assert got.intersection(free).symmetric_difference(want).area < 1e-6 * max(1.0, want.area)
         pts = _points_in(want, seed=1)
         assert shapely.contains_xy(got.buffer(1e-9), pts[:, 0], pts[:, 1]).all()
         for b in buildings:
-            assert got.intersection(b).area < 1e-6
+            inside = got.intersection(b).area
+            assert inside < 1e-6 or inside > b.area - 1e-6, (inside, b.area)
 
 
 def test_a_building_with_cleared_ground_round_it_is_not_filled_and_does_not_regrow():
@@ -132,5 +136,24 @@ def test_a_building_with_cleared_ground_round_it_is_not_filled_and_does_not_regr
     motion = E.Motion(0.5, "disk", free)
     assert holes.fill(s) is s
     grown = motion.grow(holes.fill(free.difference(box(0, 0, 10, 10))))
-    assert grown.intersection(b).area < 1e-6  # a filled building is a hole again once grown
+    assert grown.intersection(b).area > b.area - 1e-6  # a filled building stays filled once grown ...
+    assert restore(E.SetEstimate({}, grown), holes).undetected.intersection(b).area < 1e-6  # ... and a hole once restored
     assert motion.grow(holes.fill(s)).intersection(b.buffer(2.0)).area < 1e-6  # nothing grows from its walls
+
+
+def test_a_building_held_whole_goes_with_the_ground_seen_round_it():
+    # A prediction holds a building whole. The ground a view clears takes the part of the
+    # building inside the footprint's box (world.sensor.cleared), which would leave the
+    # rest of it in the set, a piece of roof that each growth regrows from; a view
+    # takes the whole building instead, and the set holds each building whole or not at all.
+    b = box(50, 50, 80, 90)
+    free = AREA.difference(b)
+    holes = Holes(free)
+    motion = E.Motion(3.0, "disk", free)
+    grown = motion.grow(holes.fill(free))
+    assert grown.intersection(b).area > b.area - 1e-6
+    fov = box(20, 20, 65, 120).difference(b)  # the visible FoV, no ground under a roof: half the building's box
+    kept = {w: E.correct(E.SetEstimate({}, grown), fov, [], free, whole_buildings=w).undetected.intersection(b).area
+            for w in (True, False)}
+    assert kept[True] < 1e-6
+    assert 1.0 < kept[False] < b.area - 1.0  # without it, a piece of the building stays
