@@ -229,21 +229,21 @@ def correct(
     expected (a tentative target detected in a second view is confirmed).
     """
     seen = cleared(fov, free) if free is not None else G.erode(fov, FOV_MARGIN_M)
-    cut_free = None
-    if free is not None and whole_buildings:
-        seen, cut_free = B.with_buildings(seen, free), free
+    whole = free is not None and whole_buildings
+    if whole:
+        seen = B.with_buildings(seen, free)
     if not est.plain:
-        return _correct_layered(est, seen, dict(detections), free, view, cut_free)
+        return _correct_layered(est, seen, dict(detections), free, view, whole)
     boxes = dict(detections)
     targets: dict[int, BaseGeometry] = {}
     for j, z in est.targets.items():
         if j in boxes:
-            targets[j] = _cut(z, boxes[j], free, cut_free)  # eq 8
+            targets[j] = _cut(z, boxes[j], free, whole)  # eq 8
         else:
             targets[j] = G.subtract(z, seen)  # eq 10
     for j, b in boxes.items():
         if j not in est.targets:
-            targets[j] = _cut(est.undetected, b, free, cut_free)  # eq 9
+            targets[j] = _cut(est.undetected, b, free, whole)  # eq 9
     return SetEstimate(targets, G.subtract(est.undetected, seen))  # eq 11
 
 
@@ -269,10 +269,10 @@ def _outside(s: BaseGeometry, c: BaseGeometry) -> BaseGeometry:
 
 
 def _cut_family(family: tuple[BaseGeometry, ...], b: BaseGeometry, free: BaseGeometry | None,
-                buildings: BaseGeometry | None = None) -> tuple[BaseGeometry, ...]:
+                whole: bool = False) -> tuple[BaseGeometry, ...]:
     """Eqs 8-9 on every C_m; a box that misses C_q (a wrong prior) gives every C_m the
     measurement alone, which holds the target with M empty."""
-    c = B.off_buildings(b, buildings)
+    c = B.off_buildings(b, free) if whole else b  # sets that may hold buildings whole: none in a box
     out = _each(lambda g: G.intersect(g, c), family)
     if out[-1].is_empty:
         g = G.intersect(b, free) if free is not None else b
@@ -280,7 +280,7 @@ def _cut_family(family: tuple[BaseGeometry, ...], b: BaseGeometry, free: BaseGeo
     return out
 
 
-def _correct_layered(est: SetEstimate, seen: BaseGeometry, boxes: dict, free, view, cut_free=None) -> SetEstimate:
+def _correct_layered(est: SetEstimate, seen: BaseGeometry, boxes: dict, free, view, whole: bool = False) -> SetEstimate:
     q = est.q
     tentative = None if est.tentative is None else dict(est.tentative)
     proven = set(est.proven_false)
@@ -288,7 +288,7 @@ def _correct_layered(est: SetEstimate, seen: BaseGeometry, boxes: dict, free, vi
     for j in est.targets:
         f = est.family(j, q)
         if j in boxes:
-            families[j] = _cut_family(f, boxes[j], free, cut_free)  # eq 8
+            families[j] = _cut_family(f, boxes[j], free, whole)  # eq 8
             if tentative is not None and j in tentative and tentative[j] != view:
                 del tentative[j]  # a second view: a target
         else:
@@ -305,12 +305,12 @@ def _correct_layered(est: SetEstimate, seen: BaseGeometry, boxes: dict, free, vi
                 proven.add(j)  # a target not in D is in Zbar, and in its box
                 continue
             tentative[j] = view
-        families[j] = _cut_family(zbar, b, free, cut_free)  # eq 9
+        families[j] = _cut_family(zbar, b, free, whole)  # eq 9
     return _assemble(families, _shift(zbar, seen), est, tentative, proven)  # eq 11
 
 
-def _cut(z: BaseGeometry, b: BaseGeometry, free: BaseGeometry | None, buildings: BaseGeometry | None = None) -> BaseGeometry:
-    out = G.intersect(z, B.off_buildings(b, buildings))
+def _cut(z: BaseGeometry, b: BaseGeometry, free: BaseGeometry | None, whole: bool = False) -> BaseGeometry:
+    out = G.intersect(z, B.off_buildings(b, free) if whole else b)
     if out.is_empty:
         return G.intersect(b, free) if free is not None else b
     return out
