@@ -70,12 +70,16 @@ class Holes:
         self.boxes = np.array([r.bounds for r in rings]).reshape(-1, 4)  # xmin, ymin, xmax, ymax
         pts = np.array([Polygon(r).representative_point().coords[0] for r in rings]).reshape(-1, 2)
         self.xs, self.ys = pts[:, 0], pts[:, 1]  # a point inside each hole
-        # id -> (set, its filled or restored counterpart), from this call and the one before.
+        # id -> (set, its filled or restored counterpart, and the one operation the pair
+        # holds for when the two are one set), from this call and the one before.
         # A UAV's sets are mostly those of the step before, and fill and restore undo each
         # other: the fused set it restored comes back to be filled, and is then the set it
         # filled, the very object, which its neighbours' fusion and decoding know already.
-        self._before: dict[int, tuple[BaseGeometry, BaseGeometry]] = {}
-        self._now: dict[int, tuple[BaseGeometry, BaseGeometry]] = {}
+        # But a set that one of them leaves as it is tells nothing of the other: a set
+        # that holds buildings whole (a prediction) has no hole to fill, and does have
+        # holes to restore, so that pair is kept for the operation that made it only.
+        self._before: dict[int, tuple[BaseGeometry, BaseGeometry, str | None]] = {}
+        self._now: dict[int, tuple[BaseGeometry, BaseGeometry, str | None]] = {}
 
     def __bool__(self) -> bool:
         return bool(self.keys)
@@ -86,15 +90,19 @@ class Holes:
 
     def paired(self, g: BaseGeometry, f) -> BaseGeometry:
         """f(g), or the set that g came from by the inverse of f in this call or the last."""
+        op = f.__name__
         for memo in (self._now, self._before):
             hit = memo.get(id(g))
-            if hit is not None and hit[0] is g:
+            if hit is not None and hit[0] is g and hit[2] in (None, op):
                 out = hit[1]
                 break
         else:
             out = f(g)
-        self._now[id(g)] = (g, out)
-        self._now[id(out)] = (out, g)
+        if out is g:
+            self._now[id(g)] = (g, g, op)
+        else:
+            self._now[id(g)] = (g, out, None)
+            self._now[id(out)] = (out, g, None)
         return out
 
     def fill(self, g: BaseGeometry) -> BaseGeometry:
@@ -155,9 +163,11 @@ class Holes:
         return out if out.is_valid else G.intersect(g, G.near(self.free, g))
 
 
-def _each_set(est: E.SetEstimate, f) -> E.SetEstimate:
-    """f on every set of est (targets, Zbar, layers), once per distinct object, so that
-    sets that were one object stay one (the wire and the estimator rely on it)."""
+def _each_set(est: E.SetEstimate, f, layers: bool = True) -> E.SetEstimate:
+    """f on every set of est (targets, Zbar, and the layers unless ``layers`` is False),
+    once per distinct object, so that sets that were one object stay one (the wire and
+    the estimator rely on it): a layer left out that is its published set's very object
+    takes f of it too."""
     done: dict[int, BaseGeometry] = {}
 
     def once(g: BaseGeometry) -> BaseGeometry:
@@ -168,7 +178,14 @@ def _each_set(est: E.SetEstimate, f) -> E.SetEstimate:
     if est.plain:
         return E.SetEstimate({j: once(z) for j, z in est.targets.items()}, once(est.undetected))
     q = est.q
-    return E._assemble({j: tuple(map(once, est.family(j, q))) for j in est.targets}, tuple(map(once, est.family(None, q))),
+
+    def family(fam: tuple[BaseGeometry, ...]) -> tuple[BaseGeometry, ...]:
+        if layers:
+            return tuple(map(once, fam))
+        top = once(fam[-1])
+        return (*(top if g is fam[-1] else g for g in fam[:-1]), top)
+
+    return E._assemble({j: family(est.family(j, q)) for j in est.targets}, family(est.family(None, q)),
                        est, est.tentative, est.proven_false)
 
 
@@ -180,9 +197,16 @@ def fill(est: E.SetEstimate, holes: Holes) -> E.SetEstimate:
     return _each_set(est, lambda g: holes.paired(g, holes.fill))
 
 
-def restore(est: E.SetEstimate, holes: Holes) -> E.SetEstimate:
-    """A fused estimate back in the free space."""
+def restore(est: E.SetEstimate, holes: Holes, layers: bool = True) -> E.SetEstimate:
+    """A fused estimate back in the free space; with ``layers`` False its published sets
+    only, the layers C_0 .. C_{q-1} left filled.
+
+    A UAV that grows its sets filled (moving targets) needs no layer restored: nothing
+    but the prediction reads them (the planner, Phi and the fused message take the
+    published sets), and it fills them first, which would only give back, paired, the
+    very set restored. So the layers it predicts are the same objects either way, and
+    so is every later set."""
     if not holes:
         return est
     holes.turn()
-    return _each_set(est, lambda g: holes.paired(g, holes.restore))
+    return _each_set(est, lambda g: holes.paired(g, holes.restore), layers)

@@ -436,13 +436,13 @@ class UavActor(Actor):
             sync = False
         self.bases.in_sync = sync
         with self._timed("fuse"):
-            # Simplified without the buildings' holes, which then go back exact: the cap
-            # counts the vertices the fleet cut, and a simplification never shrinks a wall.
+            # Simplified without the buildings' holes, which then go back exact (moving targets: in the
+            # published sets only, see holes.restore): the cap counts the vertices the fleet cut.
             fused = E.fuse(self.shared, received) if received else self.wire
             if self.fold_m2 is not None:
                 fused = E.fold(fused, self.scenario.planner.alpha, self.fold_m2, self.fold_early_m2)
             fused = E.bound_complexity(fused, self.max_vertices, SIMPLIFY_TOL_M, self.max_target_vertices, self.layer_scale)
-            fused = H.restore(fused, self.holes)
+            fused = H.restore(fused, self.holes, layers=self.motion.reach_m == 0)
         ctx = PlanContext(self.uav, k, self.pose, fused, tuple(self.known[j] for j in sorted(self.known)), self.scenario, self.sensor)
         with self._timed("plan"):
             plan = self.planner.plan(ctx)

@@ -5,6 +5,7 @@ fusion of the sets themselves. Hypothesis draws towns and camera cuts to try to 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import shapely
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -14,6 +15,7 @@ from shapely.geometry import Point, box
 from setfleet.agents import estimator as E
 from setfleet.agents import geometry as G
 from setfleet.agents.holes import Holes, fill, restore, ring_keys
+from setfleet.protocol.messages import Layers
 
 AREA = box(0, 0, 200, 200)
 
@@ -96,6 +98,87 @@ def test_an_estimate_is_filled_and_restored_set_by_set_keeping_which_sets_are_on
     assert back.undetected.intersection(box(50, 50, 80, 90)).area == 0
     assert not Holes(AREA)  # no building: nothing to do
     assert fill(est, Holes(AREA)) is est
+
+
+def test_a_set_with_no_hole_to_fill_still_gets_its_holes_restored():
+    """A prediction holds buildings whole: filling it leaves it as it is, and that must
+    not be taken to mean that restoring it does too (it did: a fused Zbar that was the
+    UAV's own wire set came out with every building in it, and Phi with their area)."""
+    b = box(50, 50, 80, 90)
+    holes = Holes(AREA.difference(b))
+    whole = AREA.difference(box(0, 0, 20, 20))  # holds the building, filled
+    holes.turn()
+    assert holes.paired(whole, holes.fill) is whole
+    holes.turn()
+    back = holes.paired(whole, holes.restore)
+    assert back.intersection(b).area == 0 and back.area == pytest.approx(whole.area - b.area)
+    holes.turn()
+    assert holes.paired(back, holes.fill) is whole  # and the pair holds the other way
+
+
+@pytest.mark.parametrize("name, steps, keys", [
+    ("paper-moving-4", 60, {}),
+    ("paper-moving", 8, {"sensor.max_misses": 3, "sensor.detection_probability": 0.8, "sensor.false_alarm_rate": 0.05}),
+])
+def test_fused_sets_stay_in_the_free_space_but_for_the_simplifications_sliver(name, steps, keys, tmp_path):
+    from shapely.geometry import shape
+
+    from setfleet.agents.node import SIMPLIFY_TOL_M
+    from setfleet.protocol.scenario import load_scenario, with_overrides
+    from setfleet.tools.runlog.mcaplog import iter_messages
+    from setfleet.tools.runtime.inprocess import run_inprocess
+
+    sc = with_overrides(load_scenario(name), steps=steps, **keys)
+    buildings = box(*sc.area.bounds).difference(sc.free_space)
+    most = 1.1 * SIMPLIFY_TOL_M * buildings.length  # an outer simplification's band along every wall
+    log = run_inprocess(sc, tmp_path).log_path
+    worst = max(shape(m.json()["undetected"]).intersection(buildings).area for m in iter_messages(log) if m.kind == "fused")
+    assert worst <= most
+
+
+def test_restoring_the_published_sets_only_leaves_the_layers_filled_and_one_set_one():
+    free = AREA.difference(box(50, 50, 80, 90))
+    holes = Holes(free)
+    top, low = AREA.difference(box(0, 0, 20, 20)), AREA.difference(box(0, 0, 40, 40))  # filled, as fused
+    est = E.SetEstimate({1: top}, top, Layers((low, top), {1: (top, low)}))
+    back = restore(est, holes, layers=False)
+    assert back.undetected.intersection(box(50, 50, 80, 90)).area == 0  # the published sets in the free space
+    assert back.targets[1] is back.undetected
+    assert back.layers.undetected[0] is low and back.layers.targets[1][1] is low  # the layers as they were
+    # a layer that was its published set stays that set, restored with it
+    assert back.layers.undetected[1] is back.undetected and back.layers.targets[1][0] is back.targets[1]
+    # and filling for the prediction gives back the sets fused, layers included
+    again = fill(back, holes)
+    assert again.undetected is top and again.layers.undetected == (low, top)
+    full = restore(est, holes)
+    assert full.layers.undetected[0].intersection(box(50, 50, 80, 90)).area == 0
+
+
+def test_a_moving_fleet_with_layers_sends_the_same_whether_its_layers_are_restored_or_not(tmp_path, monkeypatch):
+    """The node restores only the published sets of moving targets: nothing reads the
+    layers but the prediction, which fills them again. Every message of the run must
+    be what restoring them too gives."""
+    from setfleet.agents import node
+    from setfleet.agents import holes as H
+    from setfleet.protocol.scenario import load_scenario, with_overrides
+    from setfleet.tools.runlog.logdiff import differences
+    from setfleet.tools.runtime.inprocess import run_inprocess
+
+    sc = with_overrides(load_scenario("paper-moving"), steps=25, **{"sensor.max_misses": 2, "sensor.detection_probability": 0.8,
+                                                                    "sensor.false_alarm_rate": 0.05})
+    calls = []
+    real = H.restore
+
+    def spy(est, holes, layers=True):
+        calls.append(layers)
+        return real(est, holes, layers)
+
+    monkeypatch.setattr(node.H, "restore", spy)
+    skipped = run_inprocess(sc, tmp_path / "skipped").log_path
+    assert calls and not any(calls)  # the run took the short way
+    monkeypatch.setattr(node.H, "restore", lambda est, holes, layers=True: real(est, holes, True))
+    full = run_inprocess(sc, tmp_path / "full").log_path
+    assert differences(skipped, full) == []
 
 
 def test_a_point_beside_a_wall_stays_in_a_fused_set():
