@@ -86,3 +86,15 @@ def test_vertex_peaks_compare_the_largest_counts_early_and_late():
     assert vertex_peaks(counts, 0) == (400, 380)
     assert vertex_peaks(counts, 1) == (60, 90)
     assert vertex_peaks({k: (1, 1) for k in range(299)}, 0) == (None, None)  # too short to say
+
+
+def test_the_48_uav_town_is_the_issues_3_km_one():
+    """Issue 13's 48 UAVs fly a 3 km town (paper-moving's 500 m tiled 6 x 6), not what
+    the scaling rule of 3 UAVs a tile would give them (4 x 4)."""
+    from setfleet.tools.bench import speed as BS
+
+    sc = BS.fleet_scenario(48, BS.TOWN_48_STEPS, graph="ring", tiles=(6, 6))
+    paper = BS.load_scenario("paper-moving")
+    assert sc.area.bounds == (0.0, 0.0, 3000.0, 3000.0) and sc.comms.graph == "ring" and sc.uavs.count == 48
+    assert len(sc.obstacles) == 36 * len(paper.obstacles) and sc.targets.count == 216
+    assert sc.name == BS.TOWN_48_KEY and BS.tiles_for(48) == (4, 4)

@@ -62,6 +62,8 @@ POLL_S = 0.05
 # The hosted runs' UAV processes (--uavs-per-process n / 4): on 2 cores 24 UAVs ran fastest
 # in 4 (complete graph 1.43-1.62 x realtime, against 1.31-1.45 in 2 and 0.96-0.97 in 24).
 HOSTED_PROCESSES = 4
+TOWN_48_KEY = "scale-48-ring-6x6"  # issue 13: 48 UAVs on a 3 km town, ring
+TOWN_48_STEPS = 20
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 REPO = Path(__file__).resolve().parents[2]
 
@@ -86,6 +88,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scale-graphs", default=None,
                    help="communication graphs of the scaling runs (default complete,ring; --quick: complete): with a "
                         "complete graph each UAV decodes and fuses every other UAV's estimate, with a ring two")
+    p.add_argument("--no-town-48", action="store_true",
+                   help="skip issue 13's 48 UAVs on the 3 km town (6 x 6 tiles, ring, 20 steps; run with their UAVs in "
+                        f"{HOSTED_PROCESSES} processes too; --quick: skipped)")
     p.add_argument("--config", metavar="FILE", help="a Zenoh JSON5 configuration file for every processes run (setfleet run --config)")
     p.add_argument("--long-steps", type=int, default=1000, help="steps of the long in-process run (0: none; --quick: none)")
     p.add_argument("--plots", metavar="DIR",
@@ -128,15 +133,16 @@ def tiles_for(n: int) -> tuple[int, int]:
 
 
 def fleet_scenario(n: int, steps: int | None = None, planner: str = "lawnmower", seed: int = 1,
-                   graph: str = "complete", shared_bases: bool = True) -> Scenario:
-    """paper-moving grown for n UAVs: its town tiled, 6 targets a tile drawn from the seed,
-    UAVs spread along the south edge (the scenario default), the rest as paper-moving but
-    the communication graph, and shared bases on (``comms.shared_bases``: issue 13's
-    scale targets are measured with them)."""
+                   graph: str = "complete", shared_bases: bool = True, tiles: tuple[int, int] | None = None) -> Scenario:
+    """paper-moving grown for n UAVs: its town tiled (``tiles``, default
+    :func:`tiles_for`), 6 targets a tile drawn from the seed, UAVs spread along the south
+    edge (the scenario default), the rest as paper-moving but the communication graph,
+    and shared bases on (``comms.shared_bases``: issue 13's scale targets are measured
+    with them)."""
     base = load_scenario("paper-moving")
-    tx, ty = tiles_for(n)
+    tx, ty = tiles or tiles_for(n)
     doc = copy.deepcopy(base.data)
-    doc["name"] = f"scale-{n}-{graph}"
+    doc["name"] = f"scale-{n}-{graph}" + ("" if tiles is None else f"-{tx}x{ty}")
     doc["comms"]["graph"] = graph
     doc["comms"]["shared_bases"] = shared_bases
     doc["seed"] = seed
@@ -343,6 +349,10 @@ def main(args) -> int:
     graphs = [g for g in (args.scale_graphs or ("complete" if quick else "complete,ring")).split(",") if g.strip()]
     scale_steps = args.scale_steps if args.scale_steps is not None else (steps if quick else 40)
     scaled = {f"scale-{n}-{g}": fleet_scenario(n, scale_steps, args.planner, graph=g) for g in graphs for n in fleets}
+    hosted = {int(x) for x in (args.hosted_fleets if args.hosted_fleets is not None else ("" if quick else "12,24")).split(",") if x.strip()}
+    big = [] if quick or args.no_town_48 else [TOWN_48_KEY]
+    for key in big:  # issue 13's 3 km town, whatever --fleets asks: its target is for this one
+        scaled[key] = fleet_scenario(48, TOWN_48_STEPS, args.planner, graph="ring", tiles=(6, 6))
     files: dict[str, Path] = {}
     for name, sc in list(papers.items()) + list(scaled.items()):
         files[name] = out / "scenarios" / f"{name}.toml"
@@ -358,9 +368,8 @@ def main(args) -> int:
     for key, sc in scaled.items():
         jobs.append((key, f"{sc.uavs.count} UAVs, {sc.comms.graph}", "processes", out / "runs" / f"{key}-proc", 1))
         jobs.append((key, f"{sc.uavs.count} UAVs, {sc.comms.graph}", "inprocess", out / "runs" / f"{key}-inproc", 1))
-    hosted = {int(x) for x in (args.hosted_fleets if args.hosted_fleets is not None else ("" if quick else "12,24")).split(",") if x.strip()}
     for key, sc in scaled.items():
-        if sc.uavs.count in hosted:
+        if sc.uavs.count in hosted or key in big:
             jobs.append((key, f"{sc.uavs.count} UAVs, {sc.comms.graph}, {HOSTED_PROCESSES} UAV processes", "processes",
                          out / "runs" / f"{key}-hosted", math.ceil(sc.uavs.count / HOSTED_PROCESSES)))
     runs: dict[str, list[Run]] = {}
