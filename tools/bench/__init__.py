@@ -2,8 +2,9 @@
 
 Each kind lives in its own module with ``add_arguments(parser)`` and ``main(args)``:
 ``quality`` (planners against baselines and the coverage bound), ``speed`` (realtime
-factor, phases, bytes, scaling), ``faults`` (the fault matrix) and ``network``
-(transport faults between hosts, through a TCP fault proxy).
+factor, phases, bytes, scaling), ``faults`` (the fault matrix), ``network``
+(transport faults between hosts, through a TCP fault proxy) and ``detector`` (what an
+imperfect detector costs, and the guarantee under it).
 """
 
 from __future__ import annotations
@@ -15,11 +16,12 @@ KINDS = {
     "speed": "setfleet.tools.bench.speed",
     "faults": "setfleet.tools.bench.faults",
     "network": "setfleet.tools.bench.network",
+    "detector": "setfleet.tools.bench.detector",
 }
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("bench", help="benchmarks: quality, speed, faults, network")
+    p = sub.add_parser("bench", help="benchmarks: quality, speed, faults, network, detector")
     kinds = p.add_subparsers(dest="kind", required=True)
     for kind, module in KINDS.items():
         try:

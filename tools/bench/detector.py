@@ -1,0 +1,293 @@
+"""The imperfect detector: what misses and false alarms cost, and whether the guarantee holds.
+
+``setfleet bench detector`` measures issue 12's targets; every run is in-process (the
+same runs as ``--executor inprocess``, deterministic) and audited from its log.
+
+cost
+    One scenario (default paper-moving, 150 steps) with detection probability p and
+    false-alarm rate r (default 0.8 and 0.05), at each q of ``--q`` (default 0-3; at
+    q = 0 the world misses nothing, so only the false alarms remain). CPU a step is the
+    process time of the step loop over its steps: start-up, the planner's warm-up, the
+    log's compaction and the audit do not grow with a run and are left out (with them
+    in, a 150-step run of q = 0 costs about 3 ms a step more, and every ratio to it
+    looks smaller). Each seed runs at every q in turn, round after round, so a host
+    that slows down slows the q alike; a seed's figure is its median over the rounds,
+    a ratio is taken within a seed, and the table prints the median over the seeds with
+    their range. The issue's bounds: q = 3 at most 2.5 x the CPU of q = 0 and 3 x its
+    log, and a cost linear in q (each layer's increment is printed).
+quality
+    paper-static (200 steps) with p = 0.8, q = 3, r = 0.05 against the perfect detector,
+    the same planner and seeds: the step all targets are found, the step Zbar is at 1 %
+    of the free space, and the false alarms older than 30 steps left unproven at the end
+    (the issue: within 2 x the steps of the perfect detector, and none).
+soundness
+    paper-static, paper-moving and bare-square, each with p in {0.7, 0.8, 0.9} and q in
+    {1, 2, 3} and the same r: containment violations, contract breaches, phantoms
+    confirmed, and checks skipped because a target was missed more than q times (the
+    world never misses more, so that count must be 0 too).
+
+The figures go to stdout, and to ``--out``: ``detector.json`` (``cost_table``, the
+table's rows; ``cost``, ``quality`` and ``soundness``, every run) and ``cost.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from setfleet.protocol.scenario import ScenarioError, load_scenario, with_overrides
+from setfleet.tools.bench.stats import fmt, table
+
+ZBAR_FRACTION = 0.01  # "Zbar at 1 %" of the free space, as in the quality bench
+SOUND_SCENARIOS = ("paper-static", "paper-moving", "bare-square")
+SOUND_GRID = tuple((p, q) for p in (0.7, 0.8, 0.9) for q in (1, 2, 3))
+
+
+@dataclass
+class Run:
+    scenario: str
+    seed: int
+    p: float
+    q: int
+    rate: float
+    steps: int
+    cpu_ms: float  # the step loop's process time over its steps
+    log_mb: float
+    checks: int
+    violations: int
+    breaches: int
+    all_found: int | None
+    zbar_1pct: int | None
+    detector: dict = field(default_factory=dict)  # the audit's detector summary
+
+
+def scenario(name: str, steps: int, seed: int, p: float, q: int, rate: float, planner: str | None = None):
+    """``name`` with the detector's keys set (p = 1, q = 0, r = 0: the perfect detector)."""
+    keys = {"steps": steps, "seed": seed, "sensor.detection_probability": p, "sensor.max_misses": q,
+            "sensor.false_alarm_rate": rate}
+    if planner:
+        keys["planner.kind"] = planner
+    return with_overrides(load_scenario(name), **keys)
+
+
+def run(name: str, steps: int, seed: int, p: float, q: int, rate: float, planner: str | None = None) -> Run:
+    from setfleet.tools.runlog.audit import audit
+    from setfleet.tools.runtime.inprocess import run_inprocess
+
+    sc = scenario(name, steps, seed, p, q, rate, planner)
+    marks: list[float] = []
+    with tempfile.TemporaryDirectory(prefix="setfleet-bd-") as tmp:
+        res = run_inprocess(sc, Path(tmp), on_step=lambda k: marks.append(time.process_time()))
+        size = res.log_path.stat().st_size
+        rep = audit(res.log_path)
+    cpu = (marks[-1] - marks[0]) / (len(marks) - 1) * 1000  # steps >= 2: at least two marks
+    free = sc.free_space.area
+    z1 = next((k for k, a in enumerate(rep.undetected_area) if a is not None and a <= ZBAR_FRACTION * free), None)
+    return Run(name, seed, p, q, rate, steps, cpu, size / 1e6, rep.checks, len(rep.violations), len(rep.breaches),
+               rep.all_detected_step, z1, rep.detector_summary())
+
+
+def _median_range(xs: list[float]) -> tuple[float, float, float] | None:
+    xs = [x for x in xs if x is not None]
+    return (statistics.median(xs), min(xs), max(xs)) if xs else None
+
+
+def cost_rows(runs: list[Run], qs: tuple[int, ...]) -> list[dict]:
+    """Per q: CPU a step and log size (median over seeds of each seed's median over its
+    rounds), their ratios to q = 0 within each seed, and the CPU each layer adds."""
+    seeds = sorted({r.seed for r in runs})
+
+    def per_seed(q: int, attr: str) -> dict[int, float]:
+        out = {}
+        for s in seeds:
+            xs = [getattr(r, attr) for r in runs if r.seed == s and r.q == q]
+            if xs:
+                out[s] = statistics.median(xs)
+        return out
+
+    base_cpu, base_log = per_seed(qs[0], "cpu_ms"), per_seed(qs[0], "log_mb")
+    rows, prev = [], None
+    for q in qs:
+        cpu, log = per_seed(q, "cpu_ms"), per_seed(q, "log_mb")
+        med = statistics.median(cpu.values()) if cpu else math.nan
+        rows.append({
+            "q": q, "seeds": len(cpu), "cpu_ms": _median_range(list(cpu.values())),
+            "cpu_ratio": _median_range([cpu[s] / base_cpu[s] for s in cpu if s in base_cpu]),
+            "log_mb": _median_range(list(log.values())),
+            "log_ratio": _median_range([log[s] / base_log[s] for s in log if s in base_log]),
+            "added_ms": None if prev is None else (med - prev[1]) / (q - prev[0]),  # a layer's CPU, from the last q
+        })
+        prev = (q, med)
+    return rows
+
+
+def _mr(v, spec: str, unit: str = "") -> str:
+    return "-" if v is None else f"{format(v[0], spec)}{unit} ({format(v[1], spec)}-{format(v[2], spec)})"
+
+
+def cost_text(rows: list[dict]) -> str:
+    return table(["q", "seeds", "CPU a step, ms", "CPU / q = 0's", "CPU a layer adds", "log, MB", "log / q = 0's"],
+                 [[r["q"], r["seeds"], _mr(r["cpu_ms"], ".1f"), _mr(r["cpu_ratio"], ".2f", " x"),
+                   "-" if r["added_ms"] is None else f"{r['added_ms']:.1f} ms", _mr(r["log_mb"], ".2f"),
+                   _mr(r["log_ratio"], ".2f", " x")] for r in rows])
+
+
+def quality_text(perfect: list[Run], imperfect: list[Run]) -> str:
+    def med(rs: list[Run], attr: str):
+        xs = [getattr(r, attr) for r in rs]
+        got = [x for x in xs if x is not None]
+        return (statistics.median(got) if got else None), len(got), len(xs)
+
+    lines = []
+    for label, rs in (("perfect detector", perfect), (f"p = {imperfect[0].p}, q = {imperfect[0].q}, r = {imperfect[0].rate}", imperfect)):
+        f, nf, n = med(rs, "all_found")
+        z, nz, _ = med(rs, "zbar_1pct")
+        left = [r.detector.get("phantoms_over_30_steps_unproven", 0) for r in rs]
+        made = [r.detector.get("false_alarms_made", 0) for r in rs]
+        lines.append([label, f"{fmt(f, '.0f')} ({nf}/{n})", f"{fmt(z, '.0f')} ({nz}/{n})", sum(made), sum(left),
+                      sum(r.violations for r in rs)])
+    zp, zi = med(perfect, "zbar_1pct")[0], med(imperfect, "zbar_1pct")[0]
+    ratio = f"Zbar at 1 %: {zi / zp:.2f} x the perfect detector's steps (the issue: at most 2 x)" if zp and zi else \
+        "Zbar at 1 %: not reached by both"
+    return table(["detector", "all found at (reached)", "Zbar at 1 % at (reached)", "false alarms made",
+                  "older than 30 steps, unproven at the end", "violations"], lines) + "\n" + ratio
+
+
+def soundness_text(runs: list[Run]) -> str:
+    rows = []
+    for name in dict.fromkeys(r.scenario for r in runs):
+        rs = [r for r in runs if r.scenario == name]
+        rows.append([name, len(rs), sum(r.checks for r in rs), sum(r.violations for r in rs), sum(r.breaches for r in rs),
+                     sum(r.detector.get("phantoms_confirmed", 0) for r in rs),
+                     sum(r.detector.get("checks_beyond_max_misses", 0) for r in rs),
+                     sum(r.detector.get("false_alarms_made", 0) for r in rs)])
+    return table(["scenario", "runs", "checks", "violations", "contract breaches", "phantoms confirmed",
+                  "checks beyond q", "false alarms made"], rows)
+
+
+def plot_cost(runs: list[Run], qs: tuple[int, ...], path: Path) -> None:
+    """CPU a step against q, one line a seed (its median over rounds), with the issue's 2.5 x."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    base = []
+    for s in sorted({r.seed for r in runs}):
+        ys = [statistics.median([r.cpu_ms for r in runs if r.seed == s and r.q == q]) for q in qs]
+        base.append(ys[0])
+        ax.plot(qs, ys, marker="o", alpha=0.7, label=f"seed {s}")
+    if 0 in qs:
+        b = statistics.median(base)
+        ax.plot(qs, [b * (1 + 0.5 * q) for q in qs], "k--", lw=1, label="2.5 x at q = 3, linear (median seed)")
+    ax.set_xlabel("q (sensor.max_misses)")
+    ax.set_ylabel("CPU a step, ms (step loop, in-process)")
+    ax.set_xticks(list(qs))
+    ax.set_title(f"{runs[0].scenario}: p = {runs[0].p}, r = {runs[0].rate}, {runs[0].steps} steps")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", default="paper-moving", help="scenario of the cost table (default paper-moving)")
+    p.add_argument("--steps", type=int, default=150, help="steps of the cost runs (default 150)")
+    p.add_argument("--q", default="0,1,2,3", help="the q of the cost table, comma-separated (default 0,1,2,3)")
+    p.add_argument("--p", type=float, default=0.8, help="detection probability (default 0.8)")
+    p.add_argument("--rate", type=float, default=0.05, help="false alarms per UAV and step (default 0.05)")
+    p.add_argument("--seeds", type=int, default=4, help="seeds of the cost and quality tables (default 4)")
+    p.add_argument("--rounds", type=int, default=2, help="rounds of the cost runs, in turns (default 2)")
+    p.add_argument("--planner", help="planner.kind of every run (default: the scenario's)")
+    p.add_argument("--quality-steps", type=int, default=200, help="steps of the paper-static runs (default 200)")
+    p.add_argument("--soundness-steps", type=int, default=60, help="steps of the soundness runs (default 60)")
+    p.add_argument("--no-quality", action="store_true", help="skip the quality table")
+    p.add_argument("--no-soundness", action="store_true", help="skip the soundness grid")
+    p.add_argument("--quick", action="store_true", help="a smoke test: 20 steps, 1 seed, 1 round, q 0 and 1, "
+                   "quality over 40 steps, one soundness run")
+    p.add_argument("--out", default="runs/bench-detector", help="folder for detector.json and cost.png")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _args_error(args) -> str | None:
+    try:
+        qs = tuple(int(x) for x in args.q.split(","))
+    except ValueError:
+        return f"--q must be comma-separated integers, got {args.q!r}"
+    if not qs or min(qs) < 0:
+        return f"--q must be integers >= 0, got {args.q!r}"
+    if not 0 < args.p <= 1:
+        return f"--p must be in (0, 1], got {args.p}"
+    if args.rate < 0:
+        return f"--rate must be >= 0, got {args.rate}"
+    for name, least in (("seeds", 1), ("rounds", 1), ("steps", 2), ("quality_steps", 2), ("soundness_steps", 2)):
+        if getattr(args, name) < least:
+            return f"--{name.replace('_', '-')} must be >= {least}, got {getattr(args, name)}"
+    try:
+        scenario(args.scenario, args.steps, 1, args.p, qs[0], args.rate, args.planner)
+    except ScenarioError as exc:
+        return str(exc)
+    return None
+
+
+def main(args) -> int:
+    from tqdm import tqdm
+
+    if args.quick:
+        args.steps, args.seeds, args.rounds, args.q = 20, 1, 1, "0,1"
+        args.quality_steps, args.soundness_steps = 40, 20
+    err = _args_error(args)
+    if err:
+        print(f"setfleet bench detector: {err}", file=sys.stderr)
+        return 2
+    qs = tuple(sorted(set(int(x) for x in args.q.split(","))))
+    cost_tasks = [(args.scenario, args.steps, s, args.p, q, args.rate) for _ in range(args.rounds)
+                  for s in range(1, args.seeds + 1) for q in qs]
+    qual_tasks = [] if args.no_quality else [
+        ("paper-static", args.quality_steps, s, p, q, r) for s in range(1, args.seeds + 1)
+        for p, q, r in ((1.0, 0, 0.0), (0.8, 3, 0.05))]
+    grid = [(n, p, q) for n in SOUND_SCENARIOS for p, q in SOUND_GRID]
+    sound_tasks = [] if args.no_soundness else [
+        (n, args.soundness_steps, 1, p, q, args.rate) for n, p, q in (grid[:1] if args.quick else grid)]
+    tasks = [("cost", t) for t in cost_tasks] + [("quality", t) for t in qual_tasks] + [("soundness", t) for t in sound_tasks]
+    done: dict[str, list[Run]] = {"cost": [], "quality": [], "soundness": []}
+    t0 = time.perf_counter()
+    with tqdm(total=len(tasks), desc="runs", unit="run", leave=False, disable=args.no_progress or None) as bar:
+        for kind, t in tasks:
+            done[kind].append(run(*t, planner=args.planner))
+            bar.update(1)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"bench detector: {len(tasks)} runs in-process, {time.perf_counter() - t0:.0f} s")
+    rows = cost_rows(done["cost"], qs)
+    print(f"\ncost: {args.scenario}, {args.steps} steps, p = {args.p}, r = {args.rate}; {args.seeds} seed(s) x "
+          f"{args.rounds} round(s) in turns; medians over seeds (range); ratios within a seed")
+    print(cost_text(rows))
+    top = rows[-1]
+    if qs[0] == 0 and top["q"] == 3 and top["cpu_ratio"]:
+        print(f"q = 3 against q = 0: CPU {top['cpu_ratio'][0]:.2f} x (the issue: at most 2.5 x), "
+              f"log {top['log_ratio'][0]:.2f} x (at most 3 x)")
+    written = [out / "detector.json"]
+    if len(done["cost"]) > 1:
+        plot_cost(done["cost"], qs, out / "cost.png")
+        written.append(out / "cost.png")
+    if done["quality"]:
+        print(f"\nquality: paper-static, {args.quality_steps} steps, seeds 1-{args.seeds}; medians over seeds")
+        print(quality_text([r for r in done["quality"] if r.q == 0], [r for r in done["quality"] if r.q > 0]))
+    if done["soundness"]:
+        print(f"\nsoundness: {args.soundness_steps} steps, seed 1, r = {args.rate}, "
+              f"p x q = {', '.join(f'({p}, {q})' for p, q in (SOUND_GRID[:1] if args.quick else SOUND_GRID))}")
+        print(soundness_text(done["soundness"]))
+    data = {"qs": list(qs), "cost_table": rows, **{k: [asdict(r) for r in v] for k, v in done.items()}}
+    (out / "detector.json").write_text(json.dumps(data, indent=1, default=lambda x: None) + "\n", encoding="utf-8")
+    print(f"\nwrote {', '.join(str(p) for p in written)}")
+    bad = sum(r.violations + r.breaches for v in done.values() for r in v)
+    return 1 if bad else 0
