@@ -43,9 +43,9 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from setfleet.protocol.scenario import ScenarioError, load_scenario, with_overrides
+from setfleet.tools.bench.quality import ZBAR_FRACTION  # "Zbar at 1 %" of the free space, as there
 from setfleet.tools.bench.stats import fmt, table
 
-ZBAR_FRACTION = 0.01  # "Zbar at 1 %" of the free space, as in the quality bench
 SOUND_SCENARIOS = ("paper-static", "paper-moving", "bare-square")
 SOUND_GRID = tuple((p, q) for p in (0.7, 0.8, 0.9) for q in (1, 2, 3))
 
@@ -133,7 +133,8 @@ def _mr(v, spec: str, unit: str = "") -> str:
 
 
 def cost_text(rows: list[dict]) -> str:
-    return table(["q", "seeds", "CPU a step, ms", "CPU / q = 0's", "CPU a layer adds", "log, MB", "log / q = 0's"],
+    b = rows[0]["q"]  # the ratios' base: the smallest q run
+    return table(["q", "seeds", "CPU a step, ms", f"CPU / q = {b}'s", "CPU a layer adds", "log, MB", f"log / q = {b}'s"],
                  [[r["q"], r["seeds"], _mr(r["cpu_ms"], ".1f"), _mr(r["cpu_ratio"], ".2f", " x"),
                    "-" if r["added_ms"] is None else f"{r['added_ms']:.1f} ms", _mr(r["log_mb"], ".2f"),
                    _mr(r["log_ratio"], ".2f", " x")] for r in rows])
