@@ -70,16 +70,16 @@ class Holes:
         self.boxes = np.array([r.bounds for r in rings]).reshape(-1, 4)  # xmin, ymin, xmax, ymax
         pts = np.array([Polygon(r).representative_point().coords[0] for r in rings]).reshape(-1, 2)
         self.xs, self.ys = pts[:, 0], pts[:, 1]  # a point inside each hole
-        # id -> (set, its filled or restored counterpart, and the one operation the pair
-        # holds for when the two are one set), from this call and the one before.
-        # A UAV's sets are mostly those of the step before, and fill and restore undo each
-        # other: the fused set it restored comes back to be filled, and is then the set it
-        # filled, the very object, which its neighbours' fusion and decoding know already.
-        # But a set that one of them leaves as it is tells nothing of the other: a set
-        # that holds buildings whole (a prediction) has no hole to fill, and does have
-        # holes to restore, so that pair is kept for the operation that made it only.
-        self._before: dict[int, tuple[BaseGeometry, BaseGeometry, str | None]] = {}
-        self._now: dict[int, tuple[BaseGeometry, BaseGeometry, str | None]] = {}
+        # (id, operation) -> (set, what the operation gives of it), from this call and the
+        # one before. A UAV's sets are mostly those of the step before, and fill and
+        # restore undo each other: the fused set it restored comes back to be filled, and
+        # is then the set it filled, the very object, which its neighbours' fusion and
+        # decoding know already. That inverse holds for restore always (a fused set holds
+        # each building whole or not at all), and for fill only where the set filled lay
+        # in the free space: a prediction that holds buildings whole is no restored set,
+        # and taking it for one published it with its buildings in it.
+        self._before: dict[tuple[int, str], tuple[BaseGeometry, BaseGeometry]] = {}
+        self._now: dict[tuple[int, str], tuple[BaseGeometry, BaseGeometry]] = {}
 
     def __bool__(self) -> bool:
         return bool(self.keys)
@@ -89,21 +89,27 @@ class Holes:
         self._before, self._now = self._now, {}
 
     def paired(self, g: BaseGeometry, f) -> BaseGeometry:
-        """f(g), or the set that g came from by the inverse of f in this call or the last."""
+        """f(g) (``fill`` or ``restore``), or the set that g came from by the inverse of f
+        in this call or the last."""
         op = f.__name__
         for memo in (self._now, self._before):
-            hit = memo.get(id(g))
-            if hit is not None and hit[0] is g and hit[2] in (None, op):
+            hit = memo.get((id(g), op))
+            if hit is not None and hit[0] is g:
                 out = hit[1]
                 break
         else:
             out = f(g)
-        if out is g:
-            self._now[id(g)] = (g, g, op)
-        else:
-            self._now[id(g)] = (g, out, None)
-            self._now[id(out)] = (out, g, None)
+        self._now[(id(g), op)] = (g, out)
+        if out is not g and (op == "restore" or not self._holds_one(g)):
+            self._now[(id(out), "fill" if op == "restore" else "restore")] = (out, g)
         return out
+
+    def _holds_one(self, g: BaseGeometry) -> bool:
+        """Whether g holds some building (its inner point), as a set grown filled does."""
+        x0, y0, x1, y1 = g.bounds
+        b = self.boxes
+        near = np.flatnonzero((b[:, 0] < x1) & (b[:, 2] > x0) & (b[:, 1] < y1) & (b[:, 3] > y0))
+        return bool(len(near)) and bool(shapely.contains_xy(g, self.xs[near], self.ys[near]).any())
 
     def fill(self, g: BaseGeometry) -> BaseGeometry:
         """g without the holes that are holes of the free space (g itself if none)."""

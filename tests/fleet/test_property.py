@@ -156,6 +156,7 @@ def test_truth_stays_in_every_set(sc):
     assert not rep.breaches, rep.breaches[:5]
     assert not rep.violations, rep.text()
     assert not rep.rejected, rep.text()
+    assert not rep.in_buildings_count, rep.text()  # published sets lie in the free space
 
 
 @settings(max_examples=EXPLORE or 25, derandomize=not EXPLORE, deadline=None,
@@ -174,5 +175,6 @@ def test_truth_within_q_misses_stays_in_every_set(sc, p, q, rate):
     assert not rep.breaches, rep.breaches[:5]
     assert not rep.violations, rep.text()
     assert not rep.rejected, rep.text()
+    assert not rep.in_buildings_count, rep.text()
     det = rep.detector_summary()
     assert det["checks_beyond_max_misses"] == 0 and det["phantoms_confirmed"] == 0, det

@@ -276,3 +276,21 @@ def test_a_cut_claims_no_target_inside_it(small, tmp_path):
         assert [(v.kind, v.target) for v in rep.violations] == ([("estimate cut", 1)] if bad else [])
         if bad:  # target 1 at (150, 60): 10 m inside the cut's edge
             assert rep.violations[0].distance_m == pytest.approx(10.0)
+
+
+def test_a_fused_set_holding_a_building_is_counted_though_outer(tmp_path, monkeypatch):
+    """A published set lies in the free space; one that holds a building whole is still
+    outer (no target is in a building), so no violation, but Phi counts the building's
+    area: the audit counts such sets (a fault of 17 Dec, found on 24 Dec, did that)."""
+    from setfleet.agents import node
+    from setfleet.protocol.scenario import load_scenario, with_overrides
+
+    sc = with_overrides(load_scenario("paper-moving"), steps=4)
+    clean = audit(run_inprocess(sc, tmp_path / "clean").log_path)
+    assert clean.ok and clean.containment()["fused_sets_holding_a_building"] == 0
+    monkeypatch.setattr(node.H, "restore", lambda est, holes, layers=True: est)  # the sets as fused: filled
+    rep = audit(run_inprocess(sc, tmp_path / "filled").log_path)
+    assert rep.ok and not rep.violations  # outer all the same
+    assert rep.containment()["fused_sets_holding_a_building"] >= 3 * 3  # every UAV's Zbar, steps 1-3
+    assert (0, 1, "undetected") in rep.in_buildings and "hold a building whole" in rep.text()
+

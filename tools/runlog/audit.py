@@ -30,6 +30,7 @@ from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import shapely
 from mcap.exceptions import McapError
 
@@ -77,6 +78,12 @@ class AuditReport:
     phantoms: dict[int, tuple[int, int]] = field(default_factory=dict)  # false alarm id -> (step, uav)
     last_fused: dict[int, Fused] = field(default_factory=dict)  # uav -> its last fused sets
     last_step: int = -1
+    # Fused sets that hold a building whole. Outer all the same (no target is in a
+    # building), so no violation; but a published set lies in the free space, and Phi
+    # would count the building's area. (uav, step, set) of the first few, and the count.
+    in_buildings: list[tuple[int, int, str]] = field(default_factory=list)
+    in_buildings_count: int = 0
+    building_points: tuple = ((), ())  # a point inside each building, x and y
 
     def detector_summary(self) -> dict:
         """Tentative targets, false alarms proven and targets confirmed, over the fleet at
@@ -113,7 +120,7 @@ class AuditReport:
         return not self.violations and not self.breaches
 
     def containment(self) -> dict[str, int]:
-        return {"checks": self.checks, "violations": len(self.violations)}
+        return {"checks": self.checks, "violations": len(self.violations), "fused_sets_holding_a_building": self.in_buildings_count}
 
     def text(self) -> str:
         lines = [
@@ -122,6 +129,9 @@ class AuditReport:
             "messages   " + ", ".join(f"{k} {v}" for k, v in sorted(self.messages.items())),
             f"contain    {self.checks} checks, {len(self.violations)} violations",
         ]
+        if self.in_buildings_count:
+            lines.append(f"free space {self.in_buildings_count} fused sets hold a building whole (outer, but Phi counts "
+                         f"its area); first (uav, step, set): {self.in_buildings[:5]}")
         if self.rejected:
             lines.append("rejected   by the recorder, so not checked: "
                          + ", ".join(f"{k} {v}" for k, v in sorted(self.rejected.items())))
@@ -176,6 +186,9 @@ def audit(path: str | Path) -> AuditReport:
     rep.max_misses, rep.detector = sc.sensor.max_misses, sc.sensor.imperfect
     rep.phi = [None] * sc.steps
     rep.undetected_area = [None] * sc.steps
+    blocked = shapely.get_parts(shapely.box(*sc.area.bounds).difference(sc.free_space))
+    inside = shapely.get_coordinates(shapely.point_on_surface(blocked)) if len(blocked) else np.empty((0, 2))
+    rep.building_points = (inside[:, 0], inside[:, 1])
     counts: dict[str, int] = defaultdict(int)
 
     step_msgs: list = []
@@ -267,6 +280,13 @@ def _audit_step(rep: AuditReport, k: int, msgs: list) -> None:
                         rep.violations.append(Violation(k, m.uav, f"{kind} C_{layer}", j,
                                                         float(c.distance(p)) if not c.is_empty else math.inf))
         if isinstance(m, Fused):
+            xs, ys = rep.building_points
+            if len(xs):
+                for name, g in (("undetected", m.undetected), *((f"target {j}", z) for j, z in sorted(m.targets.items()))):
+                    if not g.is_empty and shapely.contains_xy(g, xs, ys).any():
+                        rep.in_buildings_count += 1
+                        if len(rep.in_buildings) < 20:
+                            rep.in_buildings.append((m.uav, k, name))
             n = len(m.targets)
             phi = sum(z.area for z in m.targets.values()) / max(1, n) + rep.alpha * m.undetected.area
             if not math.isclose(phi, m.phi, rel_tol=PHI_REL_TOL, abs_tol=1e-6):

@@ -45,7 +45,9 @@ def table(summary: dict) -> str:
          + (f" (all by step {summary['all_detected_step']})" if summary["all_detected_step"] is not None else "")),
         ("first detections", ", ".join(f"{j}@{k}" for j, k in det.items()) or "-"),
         ("final Phi", f"{phi[-1]:.1f}" if phi else "-"),
-        ("containment", f"{summary['containment']['checks']} checks, {summary['containment']['violations']} violations"),
+        ("containment", f"{summary['containment']['checks']} checks, {summary['containment']['violations']} violations"
+         + (f"; {held} fused sets hold a building whole (Phi counts it)"
+            if (held := summary["containment"].get("fused_sets_holding_a_building")) else "")),
         ("wall time", f"{summary['wall_s']:.2f} s"),
         ("steps per second", f"{len(phi) / summary['wall_s']:.1f}" if summary["wall_s"] > 0 else "-"),
         ("realtime factor", f"{summary['realtime_factor']:.1f} x" if summary["realtime_factor"] else "-"),
