@@ -104,11 +104,15 @@ class Holes:
             self._now[(id(out), "fill" if op == "restore" else "restore")] = (out, g)
         return out
 
-    def _holds_one(self, g: BaseGeometry) -> bool:
-        """Whether g holds some building (its inner point), as a set grown filled does."""
+    def _near(self, g: BaseGeometry) -> np.ndarray:
+        """The holes whose box meets g's."""
         x0, y0, x1, y1 = g.bounds
         b = self.boxes
-        near = np.flatnonzero((b[:, 0] < x1) & (b[:, 2] > x0) & (b[:, 1] < y1) & (b[:, 3] > y0))
+        return np.flatnonzero((b[:, 0] < x1) & (b[:, 2] > x0) & (b[:, 1] < y1) & (b[:, 3] > y0))
+
+    def _holds_one(self, g: BaseGeometry) -> bool:
+        """Whether g holds some building (its inner point), as a set grown filled does."""
+        near = self._near(g)
         return bool(len(near)) and bool(shapely.contains_xy(g, self.xs[near], self.ys[near]).any())
 
     def fill(self, g: BaseGeometry) -> BaseGeometry:
@@ -150,9 +154,7 @@ class Holes:
         free space instead."""
         if g.is_empty or not self.keys:
             return g
-        x0, y0, x1, y1 = g.bounds
-        b = self.boxes
-        near = np.flatnonzero((b[:, 0] < x1) & (b[:, 2] > x0) & (b[:, 1] < y1) & (b[:, 3] > y0))
+        near = self._near(g)
         if not len(near):
             return g  # no hole within reach: g is in the free space already
         parts = list(getattr(g, "geoms", [g]))
