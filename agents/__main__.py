@@ -3,6 +3,7 @@ in one process, each its own actor on the process's Zenoh session)."""
 
 import sys
 
+from setfleet.agents.memo import share_in_this_process
 from setfleet.agents.node import UavActor
 from setfleet.protocol.node_main import main
 
@@ -24,7 +25,10 @@ def _actors(sc, args):
     if bad:
         _refuse(f"no UAV {bad[0]} in this scenario (it has {sc.uavs.count})")
     actors = [UavActor(sc, i, args.realtime) for i in ids]
-    return actors[0] if len(actors) == 1 else actors
+    if len(actors) == 1:
+        return actors[0]
+    share_in_this_process()
+    return actors
 
 
 if __name__ == "__main__":

@@ -29,6 +29,7 @@ from shapely.geometry.base import BaseGeometry, BaseMultipartGeometry
 EPS_M = 1e-6
 QUAD_SEGS = 8
 EMPTY = MultiPolygon()
+MEMO = None  # a FusionMemo while UAVs share this process (agents/memo.py): intersect_all goes through it
 
 log = logging.getLogger(__name__)
 REPAIRS: Counter[str] = Counter()  # operation -> GEOS results redone
@@ -122,11 +123,6 @@ def dilate_box(g: BaseGeometry, r: float) -> BaseGeometry:
     if out is not None:
         return out
     return dilate_disk(g, r * math.sqrt(2))  # the square lies in the disk through its corners
-
-
-def measurement_box(y: tuple[float, float], w: tuple[float, float]) -> Polygon:
-    """The pre-image y - [w] of eq 8, grown by the rounding margin."""
-    return grown_box((y[0] - w[0], y[1] - w[1], y[0] + w[0], y[1] + w[1]))
 
 
 def grown_box(b: tuple[float, float, float, float]) -> Polygon:
@@ -337,6 +333,11 @@ def intersect_all(a: BaseGeometry, others: list[BaseGeometry]) -> BaseGeometry:
     if len(sets) == 1:
         return a
     sets.sort(key=lambda s: _order_key(s[1]))
+    return _intersect_sorted(sets) if MEMO is None else MEMO.intersect(sets, _intersect_sorted)
+
+
+def _intersect_sorted(sets: list[tuple[BaseGeometry, np.ndarray]]) -> BaseGeometry:
+    """:func:`intersect_all` of two or more distinct sets (with their vertices), in order."""
     (base, pa), rest_p = sets[0], sets[1:]
     rest = [b for b, _ in rest_p]
     if any(_apart(base, b) for b in rest):

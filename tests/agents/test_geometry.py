@@ -295,14 +295,15 @@ def test_prediction_over_d_steps_covers_the_d_step_reach():
             assert once.targets[1].buffer(1e-5).covers(stepwise.targets[1])
 
 
-def test_measurement_box_holds_every_noise_draw():
+def test_received_box_holds_every_noise_draw():
+    # The world sends y - [w] as bounds (eq 8's pre-image); the UAV takes it grown.
     rng = np.random.default_rng(7)
     w = (10.0, 7.5)
     for _ in range(500):
         x = rng.uniform(0, 500, 2)
         noise = rng.choice([-1.0, 1.0], 2) * w  # on the corners: the hardest case
         y = x + noise
-        assert G.measurement_box(tuple(y), w).covers(Point(x))
+        assert G.grown_box((y[0] - w[0], y[1] - w[1], y[0] + w[0], y[1] + w[1])).covers(Point(x))
 
 
 def test_polygonal_keeps_only_areas():

@@ -42,7 +42,7 @@ SENSOR = SensorModel(Camera(math.pi / 4, math.pi / 4), AREA, OBST, 2 * math.hypo
 
 
 def _box(y) -> Polygon:
-    return G.measurement_box((float(y[0]), float(y[1])), (W, W))
+    return G.grown_box((float(y[0]) - W, float(y[1]) - W, float(y[0]) + W, float(y[1]) + W))
 
 
 @st.composite

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Callable
 
 from setfleet.agents import geometry as G
+from setfleet.agents.memo import shared
 from setfleet.agents.node import UavActor
 from setfleet.protocol import keys
 from setfleet.protocol.bus import InMemoryBus
@@ -36,6 +37,7 @@ class InProcessResult:
     rejected: dict[str, int]
     uavs: list[UavActor]
     repairs: dict[str, int]  # GEOS results redone, by operation
+    fusions_shared: int = 0  # intersections a UAV took from another's (agents/memo.py)
 
 
 def run_inprocess(
@@ -44,13 +46,16 @@ def run_inprocess(
     run_id: str = "inprocess",
     on_step: Callable[[int], None] | None = None,
     tap=None,
+    share_fusions: bool = True,
 ) -> InProcessResult:
+    """One run; ``share_fusions``: the UAVs compute each fusion they share once
+    (:mod:`setfleet.agents.memo`; the same run either way)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     log_path = out_dir / "log.mcap"
     thaw_at = {f.uav: f.at_step + f.steps for f in scenario.faults.freezes}
     repairs_before = Counter(G.REPAIRS)
-    with open(log_path, "wb") as f:
+    with open(log_path, "wb") as f, shared(share_fusions and scenario.uavs.count > 1) as memo:
         recorder = RecorderActor(scenario, run_id, f, on_message=tap)
         world = WorldActor(scenario)
         uavs = [UavActor(scenario, i) for i in range(scenario.uavs.count)]
@@ -84,4 +89,4 @@ def run_inprocess(
     for a in [world, *uavs, recorder]:
         rejected.update(a.rejected)
     return InProcessResult(log_path, wall, bus.published, recorder.recorded, dict(rejected), uavs,
-                           dict(Counter(G.REPAIRS) - repairs_before))
+                           dict(Counter(G.REPAIRS) - repairs_before), memo.hits if memo is not None else 0)
