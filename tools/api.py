@@ -101,7 +101,7 @@ def run(scenario: Scenario, out: str | Path | None = None, *, executor: str = "i
         spawn: bool = False, rerun_connect: str | None = None, listen: Sequence[str] = (),
         connect: Sequence[str] = (), config: str | None = None, mode: str | None = None,
         hosts: "int | str | HostPlan | None" = None, router_restarts: int | None = None,
-        uavs_per_process: int | str = 1) -> RunResult:
+        uavs_per_process: int | str = 1, share_fusions: bool = True) -> RunResult:
     """Run ``scenario`` into ``out`` (default ``runs/<name>``) and audit its log.
 
     ``executor``: ``"inprocess"`` (every actor in this process, deterministic) or
@@ -114,7 +114,9 @@ def run(scenario: Scenario, out: str | Path | None = None, *, executor: str = "i
     :class:`HostPlan`; see :mod:`setfleet.tools.runtime.hosts`), ``router_restarts``
     how many times a router that dies is started again. ``uavs_per_process``: UAVs
     hosted by each UAV process (default 1; more, or ``"auto"``, for large fleets on few
-    cores, see :func:`setfleet.tools.runtime.groups.uav_groups`). Raises :class:`ScenarioError` before anything
+    cores, see :func:`setfleet.tools.runtime.groups.uav_groups`). ``share_fusions``
+    (in-process): the UAVs compute each fusion they share once (:mod:`setfleet.agents.memo`;
+    False: each its own, as a process of one UAV does; the same run). Raises :class:`ScenarioError` before anything
     starts if the scenario's planner cannot be built, :class:`SupervisorError` if the
     fleet fails.
     """
@@ -124,6 +126,8 @@ def run(scenario: Scenario, out: str | Path | None = None, *, executor: str = "i
         raise ValueError("realtime needs executor='processes' (in-process runs are lockstep)")
     if time_scale <= 0:
         raise ValueError("time_scale must be > 0")
+    if not share_fusions and executor != "inprocess":
+        raise ValueError("share_fusions=False is for executor='inprocess' (a process of one UAV fuses alone)")
     if hosts is not None:
         if executor != "processes":
             raise HostsError("hosts need executor='processes' (in-process runs have no network)")
@@ -152,7 +156,8 @@ def run(scenario: Scenario, out: str | Path | None = None, *, executor: str = "i
                                     spawn=spawn, connect=rerun_connect, offline=False)
         try:
             with StepBar(scenario.steps, enabled=progress) as bar:
-                res = run_inprocess(scenario, out, run_id, on_step=bar.update, tap=mapper.on_message if mapper else None)
+                res = run_inprocess(scenario, out, run_id, on_step=bar.update, tap=mapper.on_message if mapper else None,
+                                    share_fusions=share_fusions)
         finally:
             if mapper is not None:
                 mapper.close()

@@ -62,6 +62,9 @@ def cmd_run(args) -> int:
     if args.time_scale <= 0:
         print("setfleet run: --time-scale must be > 0", file=sys.stderr)
         return 2
+    if args.fusions_alone and args.executor != "inprocess":
+        print("setfleet run: --fusions-alone is for --executor inprocess (a process of one UAV fuses alone)", file=sys.stderr)
+        return 2
     if args.router_restarts is not None and (args.router_restarts < 0 or args.hosts is None):
         print("setfleet run: --router-restarts needs --hosts and a count >= 0", file=sys.stderr)
         return 2
@@ -70,7 +73,7 @@ def cmd_run(args) -> int:
                       realtime=args.realtime, time_scale=args.time_scale, spawn=args.spawn,
                       rerun_connect=args.rerun_connect, listen=args.listen, connect=args.connect, config=args.config,
                       mode=args.mode, hosts=args.hosts, router_restarts=args.router_restarts,
-                      uavs_per_process=args.uavs_per_process)
+                      uavs_per_process=args.uavs_per_process, share_fusions=not args.fusions_alone)
     except (api.HostsError, api.LaunchError) as exc:
         print(f"setfleet run: {exc}", file=sys.stderr)
         return 2
@@ -124,6 +127,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--quiet", action="store_true", help="no progress bar, no table")
     r.add_argument("--spawn", action="store_true", help="also stream to a native Rerun viewer")
     r.add_argument("--rerun-connect", metavar="URL", help="also stream to a Rerun viewer at this gRPC URL")
+    r.add_argument("--fusions-alone", action="store_true",
+                   help="in-process: every UAV computes its own fusions, as a process of one UAV does (the same run, "
+                        "more CPU: to compare the executors)")
     r.add_argument("--no-rrd", action="store_true",
                    help="write no recording.rrd (sweeps: setfleet replay makes one from log.mcap when wanted)")
     add_run_flags(r)

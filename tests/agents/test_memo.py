@@ -122,3 +122,21 @@ def test_a_run_with_layers_and_false_alarms_is_the_same_with_its_fusions_shared(
     sc = with_overrides(load_scenario("paper-moving"), steps=12, **{
         "sensor.max_misses": 2, "sensor.detection_probability": 0.8, "sensor.false_alarm_rate": 0.05})
     assert _same_run(tmp_path, sc) > 0
+
+
+def test_fusing_alone_is_refused_where_every_process_fuses_alone(tmp_path, capsys):
+    from setfleet.tools.cli import main
+
+    out = tmp_path / "run"
+    assert main(["run", "paper-static", "--out", str(out), "--quiet", "--fusions-alone"]) == 2
+    assert "--fusions-alone is for --executor inprocess" in capsys.readouterr().err
+    assert not (out / "log.mcap").exists()
+
+
+def test_the_cli_runs_in_process_with_each_uav_fusing_alone(tmp_path):
+    from setfleet.tools.cli import main
+
+    args = ["run", "paper-moving", "--steps", "6", "--executor", "inprocess", "--quiet", "--no-rrd"]
+    assert main([*args, "--out", str(tmp_path / "shared")]) == 0
+    assert main([*args, "--out", str(tmp_path / "alone"), "--fusions-alone"]) == 0
+    assert differences(str(tmp_path / "shared" / "log.mcap"), str(tmp_path / "alone" / "log.mcap"), limit=3) == []

@@ -21,8 +21,10 @@ prints, in markdown (also written to ``OUT/speed.md``):
 - a scaling table for fleets of 3, 6, 12 and 24 UAVs: the 500 m town of paper-moving tiled
   (1x1, 2x1, 2x2, 3x3) so that the area per UAV stays about constant, 6 targets drawn per
   tile from the seed, with the realtime factor, resident memory per process, and the same
-  run with the in-process executor (one process, in-memory bus, recording.rrd drawn the same way) for
-  the transport overhead (processes wall / in-process wall), and for 12 and 24 UAVs the same
+  run with the in-process executor (one process, in-memory bus, recording.rrd drawn the same way;
+  ``--fusions-alone``, each UAV computing its own fusions as a process of one UAV does, so
+  that the two executors do the same work) for the transport overhead (processes wall /
+  in-process wall), and for 12 and 24 UAVs the same
   fleet with its UAVs in 4 processes (``setfleet run --uavs-per-process``);
 - a long paper-moving run (1000 steps, in-process) showing that the cost per step stays
   flat in k (last 100 steps against steps 100-200) and the set vertex counts bounded;
@@ -197,6 +199,8 @@ def run_cli(label: str, scenario_file: Path, out: Path, executor: str, config: s
         cmd += ["--config", config]
     if per_process > 1:
         cmd += ["--uavs-per-process", str(per_process)]
+    if executor == "inprocess":
+        cmd += ["--fusions-alone"]  # the work of one UAV a process: the ratio compares the executors, not the memo
     t_cmd = time.time()
     t0 = time.perf_counter()
     with open(out / "bench-stdout.txt", "wb") as so, open(out / "bench-stderr.txt", "wb") as se:
