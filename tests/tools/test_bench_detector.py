@@ -43,13 +43,25 @@ def test_bad_input_is_one_clear_error_and_exit_2(argv, says, tmp_path, capsys):
     assert not (tmp_path / "detector.json").exists()
 
 
+def test_an_unknown_way_of_fusing_is_refused_by_the_parser(tmp_path, capsys):
+    with pytest.raises(SystemExit) as stop:
+        main(["bench", "detector", "--out", str(tmp_path), "--no-progress", "--fusions", "some"])
+    assert stop.value.code == 2 and "invalid choice: 'some'" in capsys.readouterr().err
+    assert not (tmp_path / "detector.json").exists()
+
+
 def test_quick_bench_measures_real_runs(tmp_path, capsys):
     assert main(["bench", "detector", "--quick", "--out", str(tmp_path), "--no-progress"]) == 0
     out = capsys.readouterr().out
     data = json.loads((tmp_path / "detector.json").read_text())
     assert data["qs"] == [0, 1] and [r["q"] for r in data["cost_table"]] == [0, 1]
+    assert [r["q"] for r in data["cost_table_alone"]] == [0, 1]
     q0, q1 = data["cost_table"]
-    runs = {r["q"]: r for r in data["cost"]}
+    runs = {r["q"]: r for r in data["cost"] if r["shared"]}
+    alone = {r["q"]: r for r in data["cost"] if not r["shared"]}
+    assert sorted(alone) == [0, 1] and data["cost_table_alone"][1]["cpu_ms"][0] == alone[1]["cpu_ms"]
+    # the same runs either way: only the CPU may differ
+    assert all(alone[q]["log_mb"] == runs[q]["log_mb"] and alone[q]["checks"] == runs[q]["checks"] for q in (0, 1))
     assert q1["cpu_ms"][0] == runs[1]["cpu_ms"] > 0 and q0["cpu_ratio"][0] == 1.0
     # the ratio is the runs' own: q = 1 carries a layer more, so it writes more
     assert q1["log_ratio"][0] == pytest.approx(runs[1]["log_mb"] / runs[0]["log_mb"]) and q1["log_ratio"][0] > 1

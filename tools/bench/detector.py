@@ -14,7 +14,11 @@ cost
     that slows down slows the q alike; a seed's figure is its median over the rounds,
     a ratio is taken within a seed, and the table prints the median over the seeds with
     their range. The issue's bounds: q = 3 at most 2.5 x the CPU of q = 0 and 3 x its
-    log, and a cost linear in q (each layer's increment is printed).
+    log, and a cost linear in q (each layer's increment is printed). Two tables
+    (``--fusions``): the UAVs sharing the fusions they all compute (in one process, as
+    the in-process executor and ``--uavs-per-process`` run them:
+    :mod:`setfleet.agents.memo`), and each UAV fusing alone, as one UAV a process does
+    (the same runs, the same logs; only the CPU differs).
 quality
     paper-static (200 steps) with p = 0.8, q = 3, r = 0.05 against the perfect detector,
     the same planner and seeds: the step all targets are found, the step Zbar is at 1 %
@@ -26,8 +30,8 @@ soundness
     confirmed, and checks skipped because a target was missed more than q times (the
     world never misses more, so that count must be 0 too).
 
-The figures go to stdout, and to ``--out``: ``detector.json`` (``cost_table``, the
-table's rows; ``cost``, ``quality`` and ``soundness``, every run) and ``cost.png``.
+The figures go to stdout, and to ``--out``: ``detector.json`` (``cost_table`` and
+``cost_table_alone``, the tables' rows; ``cost``, ``quality`` and ``soundness``, every run) and ``cost.png``.
 """
 
 from __future__ import annotations
@@ -48,6 +52,7 @@ from setfleet.tools.bench.stats import fmt, table
 
 SOUND_SCENARIOS = ("paper-static", "paper-moving", "bare-square")
 SOUND_GRID = tuple((p, q) for p in (0.7, 0.8, 0.9) for q in (1, 2, 3))
+FUSIONS = ("shared", "alone", "both")
 
 
 @dataclass
@@ -66,6 +71,7 @@ class Run:
     all_found: int | None
     zbar_1pct: int | None
     detector: dict = field(default_factory=dict)  # the audit's detector summary
+    shared: bool = True  # the UAVs shared their fusions (one process: agents/memo.py)
 
 
 def scenario(name: str, steps: int, seed: int, p: float, q: int, rate: float, planner: str | None = None):
@@ -77,21 +83,22 @@ def scenario(name: str, steps: int, seed: int, p: float, q: int, rate: float, pl
     return with_overrides(load_scenario(name), **keys)
 
 
-def run(name: str, steps: int, seed: int, p: float, q: int, rate: float, planner: str | None = None) -> Run:
+def run(name: str, steps: int, seed: int, p: float, q: int, rate: float, planner: str | None = None,
+        shared: bool = True) -> Run:
     from setfleet.tools.runlog.audit import audit
     from setfleet.tools.runtime.inprocess import run_inprocess
 
     sc = scenario(name, steps, seed, p, q, rate, planner)
     marks: list[float] = []
     with tempfile.TemporaryDirectory(prefix="setfleet-bd-") as tmp:
-        res = run_inprocess(sc, Path(tmp), on_step=lambda k: marks.append(time.process_time()))
+        res = run_inprocess(sc, Path(tmp), on_step=lambda k: marks.append(time.process_time()), share_fusions=shared)
         size = res.log_path.stat().st_size
         rep = audit(res.log_path)
     cpu = (marks[-1] - marks[0]) / (len(marks) - 1) * 1000  # steps >= 2: at least two marks
     free = sc.free_space.area
     z1 = next((k for k, a in enumerate(rep.undetected_area) if a is not None and a <= ZBAR_FRACTION * free), None)
     return Run(name, seed, p, q, rate, steps, cpu, size / 1e6, rep.checks, len(rep.violations), len(rep.breaches),
-               rep.all_detected_step, z1, rep.detector_summary())
+               rep.all_detected_step, z1, rep.detector_summary(), shared)
 
 
 def _median_range(xs: list[float]) -> tuple[float, float, float] | None:
@@ -174,21 +181,23 @@ def soundness_text(runs: list[Run]) -> str:
 
 
 def plot_cost(runs: list[Run], qs: tuple[int, ...], path: Path) -> None:
-    """CPU a step against q, one line a seed (its median over rounds), with the issue's 2.5 x."""
+    """CPU a step against q, one line a seed and way of fusing (its median over rounds), with the issue's 2.5 x."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.5, 4.2))
-    base = []
-    for s in sorted({r.seed for r in runs}):
-        ys = [statistics.median([r.cpu_ms for r in runs if r.seed == s and r.q == q]) for q in qs]
-        base.append(ys[0])
-        ax.plot(qs, ys, marker="o", alpha=0.7, label=f"seed {s}")
-    if 0 in qs:
-        b = statistics.median(base)
-        ax.plot(qs, [b * (1 + 0.5 * q) for q in qs], "k--", lw=1, label="2.5 x at q = 3, linear (median seed)")
+    for shared, style, what in ((True, "-", "shared"), (False, ":", "alone")):
+        base = []
+        for s in sorted({r.seed for r in runs if r.shared == shared}):
+            ys = [statistics.median([r.cpu_ms for r in runs if r.seed == s and r.q == q and r.shared == shared]) for q in qs]
+            base.append(ys[0])
+            ax.plot(qs, ys, style, marker="o", alpha=0.7, color=f"C{s % 10}", label=f"seed {s}, fusions {what}")
+        if 0 in qs and base:
+            b = statistics.median(base)
+            ax.plot(qs, [b * (1 + 0.5 * q) for q in qs], "k" + ("--" if shared else "-."), lw=1,
+                    label=f"2.5 x at q = 3, linear (median seed, {what})")
     ax.set_xlabel("q (sensor.max_misses)")
     ax.set_ylabel("CPU a step, ms (step loop, in-process)")
     ax.set_xticks(list(qs))
@@ -208,6 +217,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", type=int, default=4, help="seeds of the cost and quality tables (default 4)")
     p.add_argument("--rounds", type=int, default=2, help="rounds of the cost runs, in turns (default 2)")
     p.add_argument("--planner", help="planner.kind of every run (default: the scenario's)")
+    p.add_argument("--fusions", choices=FUSIONS, default="both",
+                   help="cost runs with the UAVs sharing their fusions (as in one process), each UAV fusing alone "
+                        "(as one UAV a process), or both (default)")
     p.add_argument("--quality-steps", type=int, default=200, help="steps of the paper-static runs (default 200)")
     p.add_argument("--soundness-steps", type=int, default=60, help="steps of the soundness runs (default 60)")
     p.add_argument("--no-quality", action="store_true", help="skip the quality table")
@@ -250,8 +262,9 @@ def main(args) -> int:
         print(f"setfleet bench detector: {err}", file=sys.stderr)
         return 2
     qs = tuple(sorted(set(int(x) for x in args.q.split(","))))
-    cost_tasks = [(args.scenario, args.steps, s, args.p, q, args.rate) for _ in range(args.rounds)
-                  for s in range(1, args.seeds + 1) for q in qs]
+    modes = {"shared": (True,), "alone": (False,), "both": (True, False)}[args.fusions]
+    cost_tasks = [(args.scenario, args.steps, s, args.p, q, args.rate, m) for _ in range(args.rounds)
+                  for s in range(1, args.seeds + 1) for q in qs for m in modes]
     qual_tasks = [] if args.no_quality else [
         ("paper-static", args.quality_steps, s, p, q, r) for s in range(1, args.seeds + 1)
         for p, q, r in ((1.0, 0, 0.0), (0.8, 3, 0.05))]
@@ -263,19 +276,26 @@ def main(args) -> int:
     t0 = time.perf_counter()
     with tqdm(total=len(tasks), desc="runs", unit="run", leave=False, disable=args.no_progress or None) as bar:
         for kind, t in tasks:
-            done[kind].append(run(*t, planner=args.planner))
+            done[kind].append(run(*t[:6], planner=args.planner, shared=t[6] if len(t) > 6 else True))
             bar.update(1)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     print(f"bench detector: {len(tasks)} runs in-process, {time.perf_counter() - t0:.0f} s")
-    rows = cost_rows(done["cost"], qs)
     print(f"\ncost: {args.scenario}, {args.steps} steps, p = {args.p}, r = {args.rate}; {args.seeds} seed(s) x "
           f"{args.rounds} round(s) in turns; medians over seeds (range); ratios within a seed")
-    print(cost_text(rows))
-    top = rows[-1]
-    if qs[0] == 0 and top["q"] == 3 and top["cpu_ratio"]:
-        print(f"q = 3 against q = 0: CPU {top['cpu_ratio'][0]:.2f} x (the issue: at most 2.5 x), "
-              f"log {top['log_ratio'][0]:.2f} x (at most 3 x)")
+    tables = {}
+    for shared, key, label in ((True, "cost_table", "the UAVs in one process, sharing their fusions"),
+                               (False, "cost_table_alone", "each UAV fusing alone, as one UAV a process does")):
+        runs = [r for r in done["cost"] if r.shared == shared]
+        if not runs:
+            continue
+        tables[key] = rows = cost_rows(runs, qs)
+        print(f"\n{label}:")
+        print(cost_text(rows))
+        top = rows[-1]
+        if qs[0] == 0 and top["q"] == 3 and top["cpu_ratio"]:
+            print(f"q = 3 against q = 0: CPU {top['cpu_ratio'][0]:.2f} x (the issue: at most 2.5 x), "
+                  f"log {top['log_ratio'][0]:.2f} x (at most 3 x)")
     written = [out / "detector.json"]
     if len(done["cost"]) > 1:
         plot_cost(done["cost"], qs, out / "cost.png")
@@ -287,7 +307,7 @@ def main(args) -> int:
         print(f"\nsoundness: {args.soundness_steps} steps, seed 1, r = {args.rate}, "
               f"p x q = {', '.join(f'({p}, {q})' for p, q in (SOUND_GRID[:1] if args.quick else SOUND_GRID))}")
         print(soundness_text(done["soundness"]))
-    data = {"qs": list(qs), "cost_table": rows, **{k: [asdict(r) for r in v] for k, v in done.items()}}
+    data = {"qs": list(qs), **tables, **{k: [asdict(r) for r in v] for k, v in done.items()}}
     (out / "detector.json").write_text(json.dumps(data, indent=1, default=lambda x: None) + "\n", encoding="utf-8")
     print(f"\nwrote {', '.join(str(p) for p in written)}")
     bad = sum(r.violations + r.breaches for v in done.values() for r in v)
