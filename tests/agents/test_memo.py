@@ -11,6 +11,8 @@ import math
 from pathlib import Path
 
 import shapely
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from shapely.geometry import Polygon, box
 
 from setfleet.agents import geometry as G
@@ -56,6 +58,28 @@ def test_a_hit_gives_the_callers_own_set_where_the_intersection_gave_one_back():
         again = G.intersect_all(a2, [b2])
     assert memo.hits == 1
     assert again is (a2 if first is a else b2)
+
+
+cuts = st.lists(st.tuples(st.floats(0, 450), st.floats(0, 450), st.floats(5, 120), st.floats(5, 120)),
+                min_size=0, max_size=4)
+
+
+@settings(max_examples=60, deadline=None, derandomize=True)
+@given(st.lists(cuts, min_size=2, max_size=4), st.integers(0, 3))
+def test_what_a_hit_gives_is_what_the_caller_would_have_computed(fleet, first):
+    # A fleet's sets: one Zbar, each UAV's cut where its camera looked (some cut nowhere).
+    sets = [_zbar().difference(shapely.union_all([box(x, y, x + w, y + h) for x, y, w, h in c]))
+            if c else _zbar() for c in fleet]
+    a, others = sets[first % len(sets)], [g for i, g in enumerate(sets) if i != first % len(sets)]
+    alone = G.intersect_all(a, others)
+    with M.shared():
+        G.intersect_all(_copy(a), [_copy(g) for g in others])  # another UAV, first
+        got = G.intersect_all(a, others)
+    assert shapely.equals_exact(got, alone, tolerance=0.0)
+    mine = [a, *others]
+    assert any(got is g for g in mine) == any(alone is g for g in mine)  # one of my sets, or a fresh one
+    if any(alone is g for g in mine):
+        assert got is alone
 
 
 def test_repairs_are_counted_again_on_a_hit():
