@@ -203,10 +203,6 @@ def run_row(row: NetRow, out: Path, ref: dict | None = None, base: str = "paper-
                      recovery, published - recorded, lost_log, wall, stop_s, stale, mine == ref)
 
 
-def _fmt(x, spec=".2f"):
-    return "-" if x is None else format(x, spec)
-
-
 def table(results: list[list[NetResult]]) -> str:
     """One line per row, medians (and ranges) over its repeats."""
     head = ("| fault | recovery s | steps completed | lost on the wire | lost from the log | stale sets fused | violations | exit |\n"
