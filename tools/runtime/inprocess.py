@@ -37,7 +37,7 @@ class InProcessResult:
     rejected: dict[str, int]
     uavs: list[UavActor]
     repairs: dict[str, int]  # GEOS results redone, by operation
-    fusions_shared: int = 0  # intersections a UAV took from another's (agents/memo.py)
+    fusions_shared: int = 0  # intersections taken from the memo, computed before by some UAV (agents/memo.py)
 
 
 def run_inprocess(
