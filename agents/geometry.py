@@ -29,7 +29,7 @@ from shapely.geometry.base import BaseGeometry, BaseMultipartGeometry
 EPS_M = 1e-6
 QUAD_SEGS = 8
 EMPTY = MultiPolygon()
-MEMO = None  # a FusionMemo while UAVs share this process (agents/memo.py): intersect_all goes through it
+MEMO = None  # a FusionMemo while UAVs share this process (agents/memo.py): intersect_all and cut_all go through it
 
 log = logging.getLogger(__name__)
 REPAIRS: Counter[str] = Counter()  # operation -> GEOS results redone
@@ -275,10 +275,8 @@ def _window(a: _Base, b: BaseGeometry, pb: np.ndarray) -> tuple[float, float, fl
 
 def near(b: BaseGeometry, a: BaseGeometry) -> BaseGeometry:
     """b within a's bounding box (grown by the window margin): all of b that a can meet.
-
-    A set to fuse or to keep in free space is often small next to a Zbar or the free
-    space, which hold every building of the town as a hole: an overlay would read them
-    all. GEOS's rectangle clip is fast but may return an invalid polygon; b itself then."""
+    A set to fuse is often small next to a Zbar or the free space, whose every building an
+    overlay would read. GEOS's rectangle clip is fast but may fail: b itself then."""
     if a.is_empty or shapely.get_num_coordinates(b) < 4 * WINDOW_MIN_VERTICES:
         return b
     x0, y0, x1, y1 = a.bounds
@@ -428,15 +426,20 @@ def cut_from(base: BaseGeometry, s: BaseGeometry) -> BaseGeometry | None:
 
 
 def cut_all(base: BaseGeometry, regions: list[BaseGeometry]) -> BaseGeometry:
-    """base minus the union of ``regions``, the same on every UAV that holds the same
-    sets: each region once, in an order fixed by its vertices. The base itself where
-    GEOS fails (it holds the result: outer)."""
+    """base minus the union of ``regions``, each once, in an order fixed by its vertices
+    (the same on every UAV that holds the same sets); base where GEOS fails (outer)."""
     if base.is_empty:
         return EMPTY
-    rs = [(g, p) for g, p in _distinct(tuple(r for r in regions if not r.is_empty))]
+    rs = _distinct(tuple(r for r in regions if not r.is_empty))
     if not rs:
         return base
     rs.sort(key=lambda r: _order_key(r[1]))
+    sets = [(base, None), *rs]
+    return _cut_sorted(sets) if MEMO is None else MEMO.intersect(sets, _cut_sorted, "cut")
+
+
+def _cut_sorted(sets: list[tuple[BaseGeometry, np.ndarray | None]]) -> BaseGeometry:
+    (base, _), rs = sets[0], sets[1:]
     u = rs[0][0] if len(rs) == 1 else _geos("cut_all union", shapely.disjoint_subset_union_all, [g for g, _ in rs])
     out = None if u is None else _geos("cut_all", shapely.difference, base, u)
     return base if out is None else out

@@ -2,7 +2,8 @@
 
 On a complete graph every UAV fuses the same sets (its own estimate's and every other
 UAV's, eqs 12-13), and :func:`setfleet.agents.geometry.intersect_all` takes them in an
-order fixed by their vertices, so every UAV computes the same intersection. Where
+order fixed by their vertices, so every UAV computes the same intersection (and with
+shared bases, the same cut of its base, ``geometry.cut_all``). Where
 several UAVs share a process (the in-process executor, which the tests and benches run,
 and ``setfleet run --uavs-per-process``), each computed it again: on paper-moving, 3
 UAVs, fusion was a fifth of the process's CPU with the perfect detector and a third with
@@ -50,13 +51,15 @@ class FusionMemo:
 
     def __init__(self, budget: int = BUDGET_BYTES):
         self.budget, self.used = budget, 0
-        self._kept: OrderedDict[tuple[bytes, ...], tuple[str, object, Counter]] = OrderedDict()
+        self._kept: OrderedDict[tuple, tuple[str, object, Counter]] = OrderedDict()
         self.hits = self.misses = 0
         self.on = True
 
-    def intersect(self, sets: list[tuple[BaseGeometry, np.ndarray]],
-                  compute: Callable[[list[tuple[BaseGeometry, np.ndarray]]], BaseGeometry]) -> BaseGeometry:
-        """compute(sets), or what it gave for sets of the same content, in the same order."""
+    def intersect(self, sets: list[tuple[BaseGeometry, np.ndarray | None]],
+                  compute: Callable[[list[tuple[BaseGeometry, np.ndarray | None]]], BaseGeometry],
+                  op: str = "meet") -> BaseGeometry:
+        """compute(sets), or what it gave for sets of the same content, in the same order
+        (``op`` names the operation: ``geometry.cut_all``'s base and regions are "cut")."""
         if not self.on:
             return compute(sets)
         if self.hits + self.misses == TRIAL and self.hits < MIN_HIT_SHARE * TRIAL:
@@ -64,7 +67,7 @@ class FusionMemo:
             self._kept.clear()
             self.used = 0
             return compute(sets)
-        key = tuple(hashlib.blake2b(shapely.to_wkb(g), digest_size=16).digest() for g, _ in sets)
+        key = (op, *(hashlib.blake2b(shapely.to_wkb(g), digest_size=16).digest() for g, _ in sets))
         kept = self._kept.get(key)
         if kept is not None:
             self._kept.move_to_end(key)

@@ -164,3 +164,22 @@ def test_the_cli_runs_in_process_with_each_uav_fusing_alone(tmp_path):
     assert main([*args, "--out", str(tmp_path / "shared")]) == 0
     assert main([*args, "--out", str(tmp_path / "alone"), "--fusions-alone"]) == 0
     assert differences(str(tmp_path / "shared" / "log.mcap"), str(tmp_path / "alone" / "log.mcap"), limit=3) == []
+
+
+def test_a_run_with_shared_bases_is_the_same_with_its_fusions_shared(tmp_path):
+    # Sets sent as cuts of a shared base: a UAV fuses them by one cut of its base (cut_all),
+    # which the memo takes too.
+    sc = with_overrides(load_scenario("paper-moving"), steps=12, **{"comms.shared_bases": True})
+    before = M.FusionMemo.intersect
+    ops = []
+
+    def spy(self, sets, compute, op="meet"):
+        ops.append(op)
+        return before(self, sets, compute, op)
+
+    M.FusionMemo.intersect = spy
+    try:
+        assert _same_run(tmp_path, sc) > 0
+    finally:
+        M.FusionMemo.intersect = before
+    assert "cut" in ops
