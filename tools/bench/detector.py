@@ -263,7 +263,7 @@ def main(args) -> int:
         return 2
     qs = tuple(sorted(set(int(x) for x in args.q.split(","))))
     modes = {"shared": (True,), "alone": (False,), "both": (True, False)}[args.fusions]
-    cost_tasks = [(args.scenario, args.steps, s, args.p, q, args.rate, m) for _ in range(args.rounds)
+    cost_tasks = [((args.scenario, args.steps, s, args.p, q, args.rate), m) for _ in range(args.rounds)
                   for s in range(1, args.seeds + 1) for q in qs for m in modes]
     qual_tasks = [] if args.no_quality else [
         ("paper-static", args.quality_steps, s, p, q, r) for s in range(1, args.seeds + 1)
@@ -271,12 +271,13 @@ def main(args) -> int:
     grid = [(n, p, q) for n in SOUND_SCENARIOS for p, q in SOUND_GRID]
     sound_tasks = [] if args.no_soundness else [
         (n, args.soundness_steps, 1, p, q, args.rate) for n, p, q in (grid[:1] if args.quick else grid)]
-    tasks = [("cost", t) for t in cost_tasks] + [("quality", t) for t in qual_tasks] + [("soundness", t) for t in sound_tasks]
+    tasks = ([("cost", t, m) for t, m in cost_tasks] + [("quality", t, True) for t in qual_tasks]
+             + [("soundness", t, True) for t in sound_tasks])
     done: dict[str, list[Run]] = {"cost": [], "quality": [], "soundness": []}
     t0 = time.perf_counter()
     with tqdm(total=len(tasks), desc="runs", unit="run", leave=False, disable=args.no_progress or None) as bar:
-        for kind, t in tasks:
-            done[kind].append(run(*t[:6], planner=args.planner, shared=t[6] if len(t) > 6 else True))
+        for kind, t, shared in tasks:
+            done[kind].append(run(*t, planner=args.planner, shared=shared))
             bar.update(1)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
