@@ -24,6 +24,9 @@ import shapely
 from shapely.geometry import MultiPolygon, Polygon
 from shapely.geometry.base import BaseGeometry, BaseMultipartGeometry
 
+from setfleet.agents import windows as W
+from setfleet.agents.windows import WINDOW_MARGIN_M, WINDOW_MAX_AREA, WINDOW_MIN_VERTICES
+
 # Rounding margin, in metres: far above the overlay's rounding (about 1e-10 m for
 # coordinates of a few km) and far below anything a person would measure.
 EPS_M = 1e-6
@@ -165,114 +168,6 @@ def intersect(a: BaseGeometry, b: BaseGeometry) -> BaseGeometry:
     return out
 
 
-# intersect_all: a window is worth it when the sets share most of their vertices.
-WINDOW_MIN_VERTICES = 64
-WINDOW_MAX_CHANGED = 0.5  # at most this share of the vertices differ
-WINDOW_MARGIN_M = 1.0
-WINDOW_MAX_AREA = 0.25  # of the first set's bounding box: a larger window is no short cut
-WINDOW_ROUNDING_M = 1e-9  # a vertex this close to a set is on its boundary (see _window)
-
-
-def _vertex_keys(p: np.ndarray) -> np.ndarray:
-    """One integer per vertex, from the bits of its coordinates (a collision can only
-    make a window too small: less tight, never less outer)."""
-    bits = np.ascontiguousarray(p).view(np.int64)
-    return bits[:, 0] * np.int64(0x9E3779B97F4A7C15 - (1 << 64)) ^ bits[:, 1]
-
-
-class _Base:
-    """The first set of a fusion, with what every window against it needs: its
-    vertices, their keys, and the keys sorted once (``uniq``, with ``inv`` mapping each
-    vertex to its key there)."""
-
-    __slots__ = ("g", "p", "uniq", "inv", "rings")
-
-    def __init__(self, g: BaseGeometry, p: np.ndarray):
-        self.g, self.p = g, p
-        self.uniq, self.inv = np.unique(_vertex_keys(p), return_inverse=True)
-        self.rings = None  # its ring sizes, when a window first needs them
-
-    def changed(self, kb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(base's vertices whose key b lacks, b's vertices whose key the base lacks), as
-        masks: ``x not in y`` both ways, with one search of b's keys in the base's."""
-        u = self.uniq
-        i = np.minimum(np.searchsorted(u, kb), len(u) - 1)
-        hit = u[i] == kb
-        present = np.zeros(len(u), dtype=bool)
-        present[i[hit]] = True
-        return ~present[self.inv], ~hit
-
-
-def _ring_sizes(g: BaseGeometry) -> np.ndarray:
-    """The vertex count of each ring of g, in the order of ``shapely.get_coordinates``
-    (each part's shell, then its holes)."""
-    return shapely.get_num_coordinates(shapely.get_rings(shapely.get_parts(g)))
-
-
-def _ring_neighbours(sizes: np.ndarray, idx: np.ndarray) -> np.ndarray:
-    """idx (indices into a set's vertices) with the vertices before and after each along
-    its own ring. A ring's last vertex repeats its first, so the ring has m - 1 distinct
-    places and the neighbours wrap within them, never into the next ring."""
-    ends = np.cumsum(sizes)
-    r = np.searchsorted(ends, idx, side="right")
-    start, m = ends[r] - sizes[r], np.maximum(sizes[r] - 1, 1)
-    pos = idx - start
-    return np.concatenate([start + (pos - 1) % m, idx, start + (pos + 1) % m])
-
-
-def _around(b: BaseGeometry, q: np.ndarray) -> BaseGeometry:
-    """b within the bounding box of the points q grown by the window margin: for each
-    point of q, the same answer as b to "inside, or within WINDOW_ROUNDING_M", read off
-    fewer vertices (b as it is if GEOS fails)."""
-    lo, hi = q.min(axis=0) - WINDOW_MARGIN_M, q.max(axis=0) + WINDOW_MARGIN_M
-    try:
-        return shapely.clip_by_rect(b, lo[0], lo[1], hi[0], hi[1])
-    except shapely.errors.GEOSException:
-        return b
-
-
-def _window(a: _Base, b: BaseGeometry, pb: np.ndarray) -> tuple[float, float, float, float] | None:
-    """A box around where a (the base, see :class:`_Base`) has points that b (vertices
-    pb) lacks, judged by the vertices the two do not share: a's outside b, b's inside a,
-    with their neighbours along their ring (an edge between two shared vertices may cut
-    across). A's own cuts (its vertices inside b, b's outside a) take nothing from b and
-    are left out. None when too much differs for a box to help; () when nothing does.
-
-    A vertex of a outside b by at most WINDOW_ROUNDING_M is the overlay's rounding of a
-    point on b's boundary (a camera's edge meeting a shared edge: 1e-13 m measured,
-    against 1e-6 m and more for any vertex a real cut leaves), and marks nothing that b
-    lacks; counted, it stretched a window from one camera's cut to another's, and sent
-    most of a fleet's sets to the full overlay. Whatever the window, the result stays
-    outer (see :func:`intersect_all`): a window too small can only leave a set larger.
-    """
-    pa = a.p
-    n = len(pa) + len(pb)
-    if n < WINDOW_MIN_VERTICES:
-        return None
-    ma, mb = a.changed(_vertex_keys(pb))
-    changed = int(ma.sum() + mb.sum())
-    if changed > WINDOW_MAX_CHANGED * n:
-        return None
-    if changed == 0:
-        return ()
-    ia, ib = np.flatnonzero(ma), np.flatnonzero(mb)
-    if len(ia):
-        ia = ia[~shapely.dwithin(_around(b, pa[ia]), shapely.points(pa[ia]), WINDOW_ROUNDING_M)]
-    ib = ib[shapely.intersects_xy(a.g, pb[ib, 0], pb[ib, 1])]
-    if not len(ia) and not len(ib):
-        return ()
-    pts = []
-    if len(ia):
-        if a.rings is None:
-            a.rings = _ring_sizes(a.g)
-        pts.append(pa[_ring_neighbours(a.rings, ia)])
-    if len(ib):
-        pts.append(pb[_ring_neighbours(_ring_sizes(b), ib)])
-    pts = np.concatenate(pts)
-    lo, hi = pts.min(axis=0) - WINDOW_MARGIN_M, pts.max(axis=0) + WINDOW_MARGIN_M
-    return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
-
-
 def near(b: BaseGeometry, a: BaseGeometry) -> BaseGeometry:
     """b within a's bounding box (grown by the window margin): all of b that a can meet.
     A set to fuse is often small next to a Zbar or the free space, whose every building an
@@ -319,9 +214,10 @@ def intersect_all(a: BaseGeometry, others: list[BaseGeometry]) -> BaseGeometry:
     near where each b lacks part of it: c_b = W_b minus b, the box W_b with b taken out,
     and the result is s minus the union of the c_b. Each c_b lies outside b, so no point
     of the true intersection is removed, whatever the windows: the result holds it
-    (outer). Where W_b covers all of s minus b (see :func:`_window`), the result is the
-    intersection itself: s minus (W_b minus b) is s within b, or outside W_b where s
-    and b agree. A b whose window would be large is intersected in full. (The cut is the
+    (outer). Where W_b covers all of s minus b (:func:`setfleet.agents.windows.window`),
+    the result is the intersection itself: s minus (W_b minus b) is s within b, or
+    outside W_b where s and b agree. A b whose window would be large is intersected in
+    full. (The cut is the
     box minus b rather than s within the box minus b: the same points taken from s, for
     one overlay of b with four edges instead of two with s, whose edges b mostly shares.)
     """
@@ -340,13 +236,13 @@ def _intersect_sorted(sets: list[tuple[BaseGeometry, np.ndarray]]) -> BaseGeomet
     rest = [b for b, _ in rest_p]
     if any(_apart(base, b) for b in rest):
         return EMPTY
-    ab = _Base(base, pa)
+    ab = W.Base(base, pa)
     x0, y0, x1, y1 = base.bounds
     small = WINDOW_MAX_AREA * (x1 - x0) * (y1 - y0)
     full: list[BaseGeometry] = []
     cuts: list[BaseGeometry] = []
     for b, pb in rest_p:
-        w = _window(ab, b, pb)
+        w = W.window(ab, b, pb)
         if w is None or (w and (w[2] - w[0]) * (w[3] - w[1]) > small):
             full.append(b)
         elif w:
@@ -403,8 +299,8 @@ def cut_from(base: BaseGeometry, s: BaseGeometry) -> BaseGeometry | None:
     """A region c such that base minus c is s, for s that is base cut in a few places;
     None when too much of s differs from base for a small region (send s itself).
 
-    c is the window of :func:`_window` (a box around every place where base has points
-    that s lacks) minus s, the cut :func:`intersect_all` takes. Sound whatever the box:
+    c is the window of :func:`setfleet.agents.windows.window` (a box around every place
+    where base has points that s lacks) minus s, the cut :func:`intersect_all` takes. Sound whatever the box:
     c lies outside s, so base minus c keeps every point of s that base holds, and a
     base that holds the targets (the prediction of a sound fused set) keeps them all.
     Exact where the box covers base minus s and s lies within base, which a correction
@@ -412,7 +308,7 @@ def cut_from(base: BaseGeometry, s: BaseGeometry) -> BaseGeometry | None:
     """
     if base.is_empty or s.is_empty or vertex_count(base) + vertex_count(s) < WINDOW_MIN_VERTICES:
         return None  # no window for so few vertices (and no cut much smaller than s)
-    w = _window(_Base(base, shapely.get_coordinates(base)), s, shapely.get_coordinates(s))
+    w = W.window(W.Base(base, shapely.get_coordinates(base)), s, shapely.get_coordinates(s))
     if w is None:
         return None
     if not w:

@@ -1,4 +1,4 @@
-"""The bookkeeping of fusion's windows (setfleet.agents.geometry.intersect_all).
+"""The bookkeeping of fusion's windows (setfleet.agents.windows, for geometry.intersect_all).
 
 Fusion picks its base set, the sets it compares and the windows it cuts in from the
 sets' vertices. These tests check that the fast forms of that bookkeeping (one sorted
@@ -16,10 +16,11 @@ from hypothesis import strategies as st
 from shapely.geometry import MultiPolygon, box
 
 from setfleet.agents import geometry as G
+from setfleet.agents import windows as W
 
 
 def _isin_masks(pa: np.ndarray, pb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    ka, kb = G._vertex_keys(pa), G._vertex_keys(pb)
+    ka, kb = W.vertex_keys(pa), W.vertex_keys(pb)
     return ~np.isin(ka, kb), ~np.isin(kb, ka)
 
 
@@ -33,7 +34,7 @@ vertices = st.lists(st.tuples(st.sampled_from(POOL), st.sampled_from(POOL)), min
 @given(vertices, vertices)
 def test_changed_is_membership_of_the_vertex_keys_both_ways(a, b):
     pa, pb = np.array(a, dtype=float), np.array(b, dtype=float)
-    ma, mb = G._Base(None, pa).changed(G._vertex_keys(pb))
+    ma, mb = W.Base(None, pa).changed(W.vertex_keys(pb))
     ra, rb = _isin_masks(pa, pb)
     assert (ma == ra).all() and (mb == rb).all()
 
@@ -83,24 +84,24 @@ def _ring_walk_neighbours(g, idx):
 
 
 def _window_by_definition(a, b):
-    """The window of _window's docstring, from the plain definitions: membership by
+    """The window of windows.window's docstring, from the plain definitions: membership by
     np.isin, "outside b" by the distance to b, neighbours by walking the rings."""
     pa, pb = shapely.get_coordinates(a), shapely.get_coordinates(b)
     n = len(pa) + len(pb)
-    if n < G.WINDOW_MIN_VERTICES:
+    if n < W.WINDOW_MIN_VERTICES:
         return None
     ma, mb = _isin_masks(pa, pb)
-    if int(ma.sum() + mb.sum()) > G.WINDOW_MAX_CHANGED * n:
+    if int(ma.sum() + mb.sum()) > W.WINDOW_MAX_CHANGED * n:
         return None
     if not ma.any() and not mb.any():
         return ()
     ia, ib = np.flatnonzero(ma), np.flatnonzero(mb)
-    ia = ia[shapely.distance(b, shapely.points(pa[ia])) > G.WINDOW_ROUNDING_M] if len(ia) else ia
+    ia = ia[shapely.distance(b, shapely.points(pa[ia])) > W.WINDOW_ROUNDING_M] if len(ia) else ia
     ib = ib[shapely.intersects_xy(a, pb[ib, 0], pb[ib, 1])]
     if not len(ia) and not len(ib):
         return ()
     pts = np.concatenate([p[_ring_walk_neighbours(g, i)] for g, p, i in ((a, pa, ia), (b, pb, ib)) if len(i)])
-    lo, hi = pts.min(axis=0) - G.WINDOW_MARGIN_M, pts.max(axis=0) + G.WINDOW_MARGIN_M
+    lo, hi = pts.min(axis=0) - W.WINDOW_MARGIN_M, pts.max(axis=0) + W.WINDOW_MARGIN_M
     return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
 
 
@@ -128,9 +129,9 @@ def test_windows_are_those_of_the_definition(held):
     sets = G._distinct(tuple(held))
     sets.sort(key=lambda s: G._order_key(s[1]))
     (base, pa), rest = sets[0], sets[1:]
-    ab = G._Base(base, pa)
+    ab = W.Base(base, pa)
     for b, pb in rest:
-        assert G._window(ab, b, pb) == _window_by_definition(base, b)
+        assert W.window(ab, b, pb) == _window_by_definition(base, b)
     exact = G.polygonal(shapely.intersection_all(held))
     got = G.intersect_all(held[0], held[1:])
     assert exact.difference(got.buffer(1e-6)).area < 1e-9  # outer
@@ -156,7 +157,18 @@ def ringed_sets(draw):
 @given(ringed_sets())
 def test_ring_neighbours_stay_on_their_ring(case):
     g, idx = case
-    assert sorted(set(G._ring_neighbours(G._ring_sizes(g), idx).tolist())) == _ring_walk_neighbours(g, idx)
+    n = len(shapely.get_coordinates(g))
+    # With the vertex count given, a polygon of one ring is read off that count alone.
+    assert W.ring_sizes(g, n).tolist() == W.ring_sizes(g).tolist()
+    assert sorted(set(W.ring_neighbours(W.ring_sizes(g, n), idx).tolist())) == _ring_walk_neighbours(g, idx)
+
+
+def test_a_polygon_of_one_ring_takes_the_short_way_and_walks_the_same_ring():
+    g = shapely.Point(0, 0).buffer(10, quad_segs=3)
+    n = len(shapely.get_coordinates(g))
+    idx = np.array([0, 1, n - 2, n - 1])
+    assert W.ring_sizes(g, n).tolist() == [n]
+    assert sorted(set(W.ring_neighbours(W.ring_sizes(g, n), idx).tolist())) == _ring_walk_neighbours(g, idx)
 
 
 def _front(rng):
@@ -178,7 +190,7 @@ def test_a_vertex_rounded_onto_a_shared_edge_does_not_stretch_the_window():
         xa, xb = rng.uniform(50, 400), rng.uniform(600, 900)
         a = G.subtract(common, box(xa, 50, xa + 60, 300))
         b = G.subtract(common, box(xb, 50, xb + 60, 300))
-        w = G._window(G._Base(a, shapely.get_coordinates(a)), b, shapely.get_coordinates(b))
+        w = W.window(W.Base(a, shapely.get_coordinates(a)), b, shapely.get_coordinates(b))
         step = 1000 / 39  # the front's vertices: a cut's window reaches the next one each side
         assert w and w[0] > xb - step - 2 and w[2] < xb + 60 + step + 2
         got, exact = G.intersect_all(a, [b]), a.intersection(b)
