@@ -117,11 +117,11 @@ def window(a: Base, b: BaseGeometry, pb: np.ndarray) -> tuple[float, float, floa
     ia, ib = np.flatnonzero(ma), np.flatnonzero(mb)
     if len(ia):
         near = around(b, pa[ia])
-        ia = ia[~shapely.intersects_xy(near, pa[ia])]
+        ia = ia[~shapely.intersects_xy(near, pa[ia, 0], pa[ia, 1])]
         if len(ia):
             ia = ia[~shapely.dwithin(near, shapely.points(pa[ia]), WINDOW_ROUNDING_M)]
     if len(ib):
-        ib = ib[shapely.intersects_xy(a.g, pb[ib])]
+        ib = ib[shapely.intersects_xy(a.g, pb[ib, 0], pb[ib, 1])]
     if not len(ia) and not len(ib):
         return ()
     pts = []
