@@ -25,7 +25,6 @@ from shapely.geometry import MultiPolygon, Polygon
 from shapely.geometry.base import BaseGeometry, BaseMultipartGeometry
 
 from setfleet.agents import windows as W
-from setfleet.agents.windows import WINDOW_MARGIN_M, WINDOW_MAX_AREA, WINDOW_MIN_VERTICES
 
 # Rounding margin, in metres: far above the overlay's rounding (about 1e-10 m for
 # coordinates of a few km) and far below anything a person would measure.
@@ -172,13 +171,13 @@ def near(b: BaseGeometry, a: BaseGeometry) -> BaseGeometry:
     """b within a's bounding box (grown by the window margin): all of b that a can meet.
     A set to fuse is often small next to a Zbar or the free space, whose every building an
     overlay would read. GEOS's rectangle clip is fast but may fail: b itself then."""
-    if a.is_empty or shapely.get_num_coordinates(b) < 4 * WINDOW_MIN_VERTICES:
+    if a.is_empty or shapely.get_num_coordinates(b) < 4 * W.WINDOW_MIN_VERTICES:
         return b
     x0, y0, x1, y1 = a.bounds
     bx0, by0, bx1, by1 = b.bounds
     if x0 <= bx0 and y0 <= by0 and x1 >= bx1 and y1 >= by1:
         return b
-    m = WINDOW_MARGIN_M
+    m = W.WINDOW_MARGIN_M
     c = _geos("near", shapely.clip_by_rect, b, x0 - m, y0 - m, x1 + m, y1 + m)
     return b if c is None else c
 
@@ -238,7 +237,7 @@ def _intersect_sorted(sets: list[tuple[BaseGeometry, np.ndarray]]) -> BaseGeomet
         return EMPTY
     ab = W.Base(base, pa)
     x0, y0, x1, y1 = base.bounds
-    small = WINDOW_MAX_AREA * (x1 - x0) * (y1 - y0)
+    small = W.WINDOW_MAX_AREA * (x1 - x0) * (y1 - y0)
     full: list[BaseGeometry] = []
     cuts: list[BaseGeometry] = []
     for b, pb in rest_p:
@@ -277,7 +276,7 @@ def _alike_near(full: list[BaseGeometry], base: BaseGeometry) -> list[BaseGeomet
     if len(full) < 3:
         return full
     x0, y0, x1, y1 = base.bounds
-    m = WINDOW_MARGIN_M
+    m = W.WINDOW_MARGIN_M
     out = []
     for b in full:
         c = _geos("near", shapely.clip_by_rect, b, x0 - m, y0 - m, x1 + m, y1 + m)
@@ -300,13 +299,14 @@ def cut_from(base: BaseGeometry, s: BaseGeometry) -> BaseGeometry | None:
     None when too much of s differs from base for a small region (send s itself).
 
     c is the window of :func:`setfleet.agents.windows.window` (a box around every place
-    where base has points that s lacks) minus s, the cut :func:`intersect_all` takes. Sound whatever the box:
-    c lies outside s, so base minus c keeps every point of s that base holds, and a
-    base that holds the targets (the prediction of a sound fused set) keeps them all.
+    where base has points that s lacks) minus s, the cut :func:`intersect_all` takes.
+    Sound whatever the box: c lies outside s, so base minus c keeps every point of s
+    that base holds, and a base that holds the targets (the prediction of a sound fused
+    set) keeps them all.
     Exact where the box covers base minus s and s lies within base, which a correction
     (a prediction minus what a camera saw) always does: base minus c is then s.
     """
-    if base.is_empty or s.is_empty or vertex_count(base) + vertex_count(s) < WINDOW_MIN_VERTICES:
+    if base.is_empty or s.is_empty or vertex_count(base) + vertex_count(s) < W.WINDOW_MIN_VERTICES:
         return None  # no window for so few vertices (and no cut much smaller than s)
     w = W.window(W.Base(base, shapely.get_coordinates(base)), s, shapely.get_coordinates(s))
     if w is None:
