@@ -43,9 +43,10 @@ def test_bad_input_is_one_clear_error_and_exit_2(argv, says, tmp_path, capsys):
     assert not (tmp_path / "detector.json").exists()
 
 
-def test_an_unknown_way_of_fusing_is_refused_by_the_parser(tmp_path, capsys):
+@pytest.mark.parametrize("flag", ["--fusions", "--executor"])
+def test_an_unknown_way_of_running_is_refused_by_the_parser(flag, tmp_path, capsys):
     with pytest.raises(SystemExit) as stop:
-        main(["bench", "detector", "--out", str(tmp_path), "--no-progress", "--fusions", "some"])
+        main(["bench", "detector", "--out", str(tmp_path), "--no-progress", flag, "some"])
     assert stop.value.code == 2 and "invalid choice: 'some'" in capsys.readouterr().err
     assert not (tmp_path / "detector.json").exists()
 
@@ -58,10 +59,19 @@ def test_quick_bench_measures_real_runs(tmp_path, capsys):
     assert [r["q"] for r in data["cost_table_alone"]] == [0, 1]
     q0, q1 = data["cost_table"]
     runs = {r["q"]: r for r in data["cost"] if r["shared"]}
-    alone = {r["q"]: r for r in data["cost"] if not r["shared"]}
+    alone = {r["q"]: r for r in data["cost"] if not r["shared"] and r["executor"] == "inprocess"}
+    zenoh = {r["q"]: r for r in data["cost"] if r["executor"] == "processes"}
     assert sorted(alone) == [0, 1] and data["cost_table_alone"][1]["cpu_ms"][0] == alone[1]["cpu_ms"]
-    # the same runs either way: only the CPU may differ
+    # the same runs either way: only the CPU may differ (over Zenoh the run id, in every topic, is another)
     assert all(alone[q]["log_mb"] == runs[q]["log_mb"] and alone[q]["checks"] == runs[q]["checks"] for q in (0, 1))
+    assert sorted(zenoh) == [0, 1] and all(zenoh[q]["checks"] == runs[q]["checks"] for q in (0, 1))
+    assert all(zenoh[q]["detector"] == runs[q]["detector"] for q in (0, 1))
+    # over Zenoh: every process's CPU a step, and a UAV process's a UAV step, which is part of it
+    assert [r["q"] for r in data["cost_table_processes"]] == [0, 1]
+    assert data["cost_table_processes"][1]["cpu_ms"][0] == zenoh[1]["cpu_ms"]
+    assert data["cost_table_processes_uav"][1]["cpu_ms"][0] == zenoh[1]["uav_cpu_ms"]
+    assert all(0 < r["uav_cpu_ms"] < r["cpu_ms"] for r in zenoh.values())
+    assert "over Zenoh, one UAV a process: a UAV process, a UAV step:" in out
     assert q1["cpu_ms"][0] == runs[1]["cpu_ms"] > 0 and q0["cpu_ratio"][0] == 1.0
     # the ratio is the runs' own: q = 1 carries a layer more, so it writes more
     assert q1["log_ratio"][0] == pytest.approx(runs[1]["log_mb"] / runs[0]["log_mb"]) and q1["log_ratio"][0] > 1

@@ -14,11 +14,19 @@ cost
     that slows down slows the q alike; a seed's figure is its median over the rounds,
     a ratio is taken within a seed, and the table prints the median over the seeds with
     their range. The issue's bounds: q = 3 at most 2.5 x the CPU of q = 0 and 3 x its
-    log, and a cost linear in q (each layer's increment is printed). Two tables
-    (``--fusions``): the UAVs sharing the fusions they all compute (in one process, as
-    the in-process executor and ``--uavs-per-process`` run them:
-    :mod:`setfleet.agents.memo`), and each UAV fusing alone, as one UAV a process does
-    (the same runs, the same logs; only the CPU differs).
+    log, and a cost linear in q (each layer's increment is printed). Three tables, the
+    same runs (the same logs) three ways:
+
+    - in-process (``--executor``), the UAVs sharing the fusions they all compute, as
+      the in-process executor and ``--uavs-per-process`` run them
+      (:mod:`setfleet.agents.memo`), and each UAV fusing alone (``--fusions``). The
+      step loop holds the whole fleet: the world, every UAV and the recorder.
+    - over Zenoh, one UAV a process, as ``setfleet run`` launches a fleet (without
+      ``recording.rrd``, whose drawing would add to both q alike): the CPU of every
+      process from the first step to the end of the log (:func:`setfleet.tools.bench.
+      speed.run_cli`, from /proc), per step, and of the UAV processes alone per UAV
+      step. This is the fleet as it is deployed; the in-process "alone" table is the
+      same work without Zenoh, whose cost per message does not grow with q.
 quality
     paper-static (200 steps) with p = 0.8, q = 3, r = 0.05 against the perfect detector,
     the same planner and seeds: the step all targets are found, the step Zbar is at 1 %
@@ -30,8 +38,10 @@ soundness
     confirmed, and checks skipped because a target was missed more than q times (the
     world never misses more, so that count must be 0 too).
 
-The figures go to stdout, and to ``--out``: ``detector.json`` (``cost_table`` and
-``cost_table_alone``, the tables' rows; ``cost``, ``quality`` and ``soundness``, every run) and ``cost.png``.
+The figures go to stdout, and to ``--out``: ``detector.json`` (``cost_table``,
+``cost_table_alone``, ``cost_table_processes`` and ``cost_table_processes_uav``, the
+tables' rows; ``cost``, ``quality`` and ``soundness``, every run) and ``cost.png`` (each
+table's ratio to q = 0 against q, with the issue's bound).
 """
 
 from __future__ import annotations
@@ -53,6 +63,7 @@ from setfleet.tools.bench.stats import fmt, table
 SOUND_SCENARIOS = ("paper-static", "paper-moving", "bare-square")
 SOUND_GRID = tuple((p, q) for p in (0.7, 0.8, 0.9) for q in (1, 2, 3))
 FUSIONS = ("shared", "alone", "both")
+EXECUTORS = ("inprocess", "processes", "both")
 
 
 @dataclass
@@ -72,6 +83,8 @@ class Run:
     zbar_1pct: int | None
     detector: dict = field(default_factory=dict)  # the audit's detector summary
     shared: bool = True  # the UAVs shared their fusions (one process: agents/memo.py)
+    executor: str = "inprocess"  # or "processes": one UAV a process over Zenoh
+    uav_cpu_ms: float | None = None  # processes: a UAV process's CPU per UAV step
 
 
 def scenario(name: str, steps: int, seed: int, p: float, q: int, rate: float, planner: str | None = None):
@@ -101,14 +114,45 @@ def run(name: str, steps: int, seed: int, p: float, q: int, rate: float, planner
                rep.all_detected_step, z1, rep.detector_summary(), shared)
 
 
+def run_processes(name: str, steps: int, seed: int, p: float, q: int, rate: float, planner: str | None = None) -> Run:
+    """The same run as :func:`run`, over Zenoh with one UAV a process (``setfleet run
+    --executor processes --no-rrd``). ``cpu_ms``: every process's CPU from the end of
+    step 0 to the end of the log, per step; ``uav_cpu_ms``: the UAV processes' alone,
+    per UAV step."""
+    from setfleet.tools.bench.speed import run_cli
+    from setfleet.tools.runlog.audit import audit
+
+    sc = scenario(name, steps, seed, p, q, rate, planner)
+    with tempfile.TemporaryDirectory(prefix="setfleet-bd-") as tmp:
+        f = Path(tmp) / "scenario.toml"
+        f.write_text(sc.to_toml(), encoding="utf-8")
+        res = run_cli(f"q{q}-s{seed}", f, Path(tmp) / "run", "processes", extra=("--no-rrd",))
+        log = res.out / "log.mcap"
+        cpu = res.step_cpu_s
+        if res.returncode != 0 or not log.is_file() or not cpu or res.stepping_steps < 1:
+            err = (res.out / "bench-stderr.txt").read_text(encoding="utf-8", errors="replace").strip().splitlines()[-5:]
+            raise RuntimeError(f"setfleet run ({name}, seed {seed}, q = {q}) over Zenoh exited {res.returncode}"
+                               + (":\n  " + "\n  ".join(err) if err else ""))
+        size = log.stat().st_size
+        rep = audit(log)
+    n = res.stepping_steps
+    uavs = sum(v for k, v in cpu.items() if k.startswith("uav"))
+    free = sc.free_space.area
+    z1 = next((k for k, a in enumerate(rep.undetected_area) if a is not None and a <= ZBAR_FRACTION * free), None)
+    return Run(name, seed, p, q, rate, steps, sum(cpu.values()) / n * 1000, size / 1e6, rep.checks, len(rep.violations),
+               len(rep.breaches), rep.all_detected_step, z1, rep.detector_summary(), False, "processes",
+               uavs / n / sc.uavs.count * 1000)
+
+
 def _median_range(xs: list[float]) -> tuple[float, float, float] | None:
     xs = [x for x in xs if x is not None]
     return (statistics.median(xs), min(xs), max(xs)) if xs else None
 
 
-def cost_rows(runs: list[Run], qs: tuple[int, ...]) -> list[dict]:
-    """Per q: CPU a step and log size (median over seeds of each seed's median over its
-    rounds), their ratios to q = 0 within each seed, and the CPU each layer adds."""
+def cost_rows(runs: list[Run], qs: tuple[int, ...], cpu_attr: str = "cpu_ms") -> list[dict]:
+    """Per q: CPU a step (``cpu_attr`` of each run) and log size (median over seeds of
+    each seed's median over its rounds), their ratios to q = 0 within each seed, and the
+    CPU each layer adds."""
     seeds = sorted({r.seed for r in runs})
 
     def per_seed(q: int, attr: str) -> dict[int, float]:
@@ -119,10 +163,10 @@ def cost_rows(runs: list[Run], qs: tuple[int, ...]) -> list[dict]:
                 out[s] = statistics.median(xs)
         return out
 
-    base_cpu, base_log = per_seed(qs[0], "cpu_ms"), per_seed(qs[0], "log_mb")
+    base_cpu, base_log = per_seed(qs[0], cpu_attr), per_seed(qs[0], "log_mb")
     rows, prev = [], None
     for q in qs:
-        cpu, log = per_seed(q, "cpu_ms"), per_seed(q, "log_mb")
+        cpu, log = per_seed(q, cpu_attr), per_seed(q, "log_mb")
         med = statistics.median(cpu.values()) if cpu else math.nan
         rows.append({
             "q": q, "seeds": len(cpu), "cpu_ms": _median_range(list(cpu.values())),
@@ -137,6 +181,23 @@ def cost_rows(runs: list[Run], qs: tuple[int, ...]) -> list[dict]:
 
 def _mr(v, spec: str, unit: str = "") -> str:
     return "-" if v is None else f"{format(v[0], spec)}{unit} ({format(v[1], spec)}-{format(v[2], spec)})"
+
+
+# (detector.json key, way of running, Run attribute, title, plot label)
+COST_TABLES = (
+    ("cost_table", "shared", "cpu_ms", "in-process, the UAVs sharing their fusions (the step loop: world, UAVs, recorder)",
+     "in-process, fusions shared"),
+    ("cost_table_alone", "alone", "cpu_ms", "in-process, each UAV fusing alone, as one UAV a process does (the step loop)",
+     "in-process, fusions alone"),
+    ("cost_table_processes", "processes", "cpu_ms",
+     "over Zenoh, one UAV a process: every process (world, UAVs, recorder, supervisor), a step", "over Zenoh, every process"),
+    ("cost_table_processes_uav", "processes", "uav_cpu_ms", "over Zenoh, one UAV a process: a UAV process, a UAV step",
+     "over Zenoh, a UAV process"),
+)
+
+
+def _way(r: Run) -> str:
+    return "processes" if r.executor == "processes" else ("shared" if r.shared else "alone")
 
 
 def cost_text(rows: list[dict]) -> str:
@@ -180,28 +241,28 @@ def soundness_text(runs: list[Run]) -> str:
                   "checks beyond q", "false alarms made"], rows)
 
 
-def plot_cost(runs: list[Run], qs: tuple[int, ...], path: Path) -> None:
-    """CPU a step against q, one line a seed and way of fusing (its median over rounds), with the issue's 2.5 x."""
+def plot_cost(tables: dict[str, list[dict]], title: str, path: Path) -> None:
+    """CPU a step over q = 0's against q, one line a table (the median seed's ratio, the
+    seeds' range shaded), with the issue's bound: linear, 2.5 x at q = 3."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.5, 4.2))
-    for shared, style, what in ((True, "-", "shared"), (False, ":", "alone")):
-        base = []
-        for s in sorted({r.seed for r in runs if r.shared == shared}):
-            ys = [statistics.median([r.cpu_ms for r in runs if r.seed == s and r.q == q and r.shared == shared]) for q in qs]
-            base.append(ys[0])
-            ax.plot(qs, ys, style, marker="o", alpha=0.7, color=f"C{s % 10}", label=f"seed {s}, fusions {what}")
-        if 0 in qs and base:
-            b = statistics.median(base)
-            ax.plot(qs, [b * (1 + 0.5 * q) for q in qs], "k" + ("--" if shared else "-."), lw=1,
-                    label=f"2.5 x at q = 3, linear (median seed, {what})")
+    qs = []
+    for i, (label, rows) in enumerate(tables.items()):
+        rows = [r for r in rows if r["cpu_ratio"]]
+        x = [r["q"] for r in rows]
+        qs = sorted(set(qs) | set(x))
+        ax.plot(x, [r["cpu_ratio"][0] for r in rows], marker="o", color=f"C{i}", label=label)
+        ax.fill_between(x, [r["cpu_ratio"][1] for r in rows], [r["cpu_ratio"][2] for r in rows], color=f"C{i}", alpha=0.15)
+    if qs:
+        ax.plot(qs, [1 + 0.5 * (q - qs[0]) for q in qs], "k--", lw=1, label="the issue: linear, 2.5 x at q = 3")
+        ax.set_xticks(qs)
     ax.set_xlabel("q (sensor.max_misses)")
-    ax.set_ylabel("CPU a step, ms (step loop, in-process)")
-    ax.set_xticks(list(qs))
-    ax.set_title(f"{runs[0].scenario}: p = {runs[0].p}, r = {runs[0].rate}, {runs[0].steps} steps")
+    ax.set_ylabel(f"CPU a step / q = {qs[0] if qs else 0}'s (median seed; range shaded)")
+    ax.set_title(title, fontsize=10)
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -217,9 +278,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", type=int, default=4, help="seeds of the cost and quality tables (default 4)")
     p.add_argument("--rounds", type=int, default=2, help="rounds of the cost runs, in turns (default 2)")
     p.add_argument("--planner", help="planner.kind of every run (default: the scenario's)")
+    p.add_argument("--executor", choices=EXECUTORS, default="both",
+                   help="cost runs in-process, over Zenoh with one UAV a process (setfleet run), or both (default)")
     p.add_argument("--fusions", choices=FUSIONS, default="both",
-                   help="cost runs with the UAVs sharing their fusions (as in one process), each UAV fusing alone "
-                        "(as one UAV a process), or both (default)")
+                   help="in-process cost runs with the UAVs sharing their fusions (as in one process), each UAV fusing "
+                        "alone (as one UAV a process), or both (default)")
     p.add_argument("--quality-steps", type=int, default=200, help="steps of the paper-static runs (default 200)")
     p.add_argument("--soundness-steps", type=int, default=60, help="steps of the soundness runs (default 60)")
     p.add_argument("--no-quality", action="store_true", help="skip the quality table")
@@ -262,35 +325,45 @@ def main(args) -> int:
         print(f"setfleet bench detector: {err}", file=sys.stderr)
         return 2
     qs = tuple(sorted(set(int(x) for x in args.q.split(","))))
-    modes = {"shared": (True,), "alone": (False,), "both": (True, False)}[args.fusions]
-    cost_tasks = [((args.scenario, args.steps, s, args.p, q, args.rate), m) for _ in range(args.rounds)
-                  for s in range(1, args.seeds + 1) for q in qs for m in modes]
+    ways = ({"shared": ("shared",), "alone": ("alone",), "both": ("shared", "alone")}[args.fusions]
+            if args.executor != "processes" else ()) + (("processes",) if args.executor != "inprocess" else ())
+    cost_tasks = [((args.scenario, args.steps, s, args.p, q, args.rate), w) for _ in range(args.rounds)
+                  for s in range(1, args.seeds + 1) for q in qs for w in ways]
     qual_tasks = [] if args.no_quality else [
         ("paper-static", args.quality_steps, s, p, q, r) for s in range(1, args.seeds + 1)
         for p, q, r in ((1.0, 0, 0.0), (0.8, 3, 0.05))]
     grid = [(n, p, q) for n in SOUND_SCENARIOS for p, q in SOUND_GRID]
     sound_tasks = [] if args.no_soundness else [
         (n, args.soundness_steps, 1, p, q, args.rate) for n, p, q in (grid[:1] if args.quick else grid)]
-    tasks = ([("cost", t, m) for t, m in cost_tasks] + [("quality", t, True) for t in qual_tasks]
-             + [("soundness", t, True) for t in sound_tasks])
+    tasks = ([("cost", t, w) for t, w in cost_tasks] + [("quality", t, "shared") for t in qual_tasks]
+             + [("soundness", t, "shared") for t in sound_tasks])
     done: dict[str, list[Run]] = {"cost": [], "quality": [], "soundness": []}
     t0 = time.perf_counter()
     with tqdm(total=len(tasks), desc="runs", unit="run", leave=False, disable=args.no_progress or None) as bar:
-        for kind, t, shared in tasks:
-            done[kind].append(run(*t, planner=args.planner, shared=shared))
+        for kind, t, way in tasks:
+            if way == "processes":
+                try:
+                    done[kind].append(run_processes(*t, planner=args.planner))
+                except RuntimeError as exc:
+                    print(f"setfleet bench detector: {exc}", file=sys.stderr)
+                    return 1
+            else:
+                done[kind].append(run(*t, planner=args.planner, shared=way == "shared"))
             bar.update(1)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    print(f"bench detector: {len(tasks)} runs in-process, {time.perf_counter() - t0:.0f} s")
+    zenoh = sum(w == "processes" for _, _, w in tasks)
+    print(f"bench detector: {len(tasks)} runs ({len(tasks) - zenoh} in-process, {zenoh} over Zenoh), "
+          f"{time.perf_counter() - t0:.0f} s")
     print(f"\ncost: {args.scenario}, {args.steps} steps, p = {args.p}, r = {args.rate}; {args.seeds} seed(s) x "
           f"{args.rounds} round(s) in turns; medians over seeds (range); ratios within a seed")
-    tables = {}
-    for shared, key, label in ((True, "cost_table", "the UAVs in one process, sharing their fusions"),
-                               (False, "cost_table_alone", "each UAV fusing alone, as one UAV a process does")):
-        runs = [r for r in done["cost"] if r.shared == shared]
+    tables, plotted = {}, {}
+    for key, way, attr, label, short in COST_TABLES:
+        runs = [r for r in done["cost"] if _way(r) == way]
         if not runs:
             continue
-        tables[key] = rows = cost_rows(runs, qs)
+        tables[key] = rows = cost_rows(runs, qs, attr)
+        plotted[short] = rows
         print(f"\n{label}:")
         print(cost_text(rows))
         top = rows[-1]
@@ -298,8 +371,9 @@ def main(args) -> int:
             print(f"q = 3 against q = 0: CPU {top['cpu_ratio'][0]:.2f} x (the issue: at most 2.5 x), "
                   f"log {top['log_ratio'][0]:.2f} x (at most 3 x)")
     written = [out / "detector.json"]
-    if len(done["cost"]) > 1:
-        plot_cost(done["cost"], qs, out / "cost.png")
+    if len(qs) > 1 and plotted:
+        plot_cost(plotted, f"{args.scenario}: p = {args.p}, r = {args.rate}, {args.steps} steps, {args.seeds} seed(s)",
+                  out / "cost.png")
         written.append(out / "cost.png")
     if done["quality"]:
         print(f"\nquality: paper-static, {args.quality_steps} steps, seeds 1-{args.seeds}; medians over seeds")

@@ -189,8 +189,9 @@ def _proc_cpu(pid: int) -> float | None:
     return (int(rest[11]) + int(rest[12])) / _TCK
 
 
-def run_cli(label: str, scenario_file: Path, out: Path, executor: str, config: str | None = None, per_process: int = 1) -> Run:
-    """``setfleet run FILE --out OUT --quiet --executor E`` as a child; its rusage and timings."""
+def run_cli(label: str, scenario_file: Path, out: Path, executor: str, config: str | None = None, per_process: int = 1,
+            extra: tuple[str, ...] = ()) -> Run:
+    """``setfleet run FILE --out OUT --quiet --executor E`` (and ``extra``) as a child; its rusage and timings."""
     if out.exists():
         shutil.rmtree(out)
     out.mkdir(parents=True)
@@ -199,6 +200,7 @@ def run_cli(label: str, scenario_file: Path, out: Path, executor: str, config: s
         cmd += ["--config", config]
     if per_process > 1:
         cmd += ["--uavs-per-process", str(per_process)]
+    cmd += list(extra)
     if executor == "inprocess":
         cmd += ["--fusions-alone"]  # the work of one UAV a process: the ratio compares the executors, not the memo
     t_cmd = time.time()
