@@ -14,8 +14,8 @@ cost
     that slows down slows the q alike; a seed's figure is its median over the rounds,
     a ratio is taken within a seed, and the table prints the median over the seeds with
     their range. The issue's bounds: q = 3 at most 2.5 x the CPU of q = 0 and 3 x its
-    log, and a cost linear in q (each layer's increment is printed). Three tables, the
-    same runs (the same logs) three ways:
+    log, and a cost linear in q (each layer's increment is printed). Four tables of the
+    same runs (the same logs), run three ways:
 
     - in-process (``--executor``), the UAVs sharing the fusions they all compute, as
       the in-process executor and ``--uavs-per-process`` run them
@@ -25,8 +25,9 @@ cost
       ``recording.rrd``, whose drawing would add to both q alike): the CPU of every
       process from the first step to the end of the log (:func:`setfleet.tools.bench.
       speed.run_cli`, from /proc), per step, and of the UAV processes alone per UAV
-      step. This is the fleet as it is deployed; the in-process "alone" table is the
-      same work without Zenoh, whose cost per message does not grow with q.
+      step. This is the fleet as it is deployed. The in-process "alone" table is the
+      same work without Zenoh's receiving, publishing and waiting, which grow less
+      with q than the estimator does, and with the recorder in the loop.
 quality
     paper-static (200 steps) with p = 0.8, q = 3, r = 0.05 against the perfect detector,
     the same planner and seeds: the step all targets are found, the step Zbar is at 1 %
@@ -187,7 +188,7 @@ def _mr(v, spec: str, unit: str = "") -> str:
 COST_TABLES = (
     ("cost_table", "shared", "cpu_ms", "in-process, the UAVs sharing their fusions (the step loop: world, UAVs, recorder)",
      "in-process, fusions shared"),
-    ("cost_table_alone", "alone", "cpu_ms", "in-process, each UAV fusing alone, as one UAV a process does (the step loop)",
+    ("cost_table_alone", "alone", "cpu_ms", "in-process, each UAV fusing alone (the step loop: world, UAVs, recorder)",
      "in-process, fusions alone"),
     ("cost_table_processes", "processes", "cpu_ms",
      "over Zenoh, one UAV a process: every process (world, UAVs, recorder, supervisor), a step", "over Zenoh, every process"),
