@@ -85,6 +85,7 @@ from shapely.geometry.base import BaseGeometry
 
 from setfleet.agents import buildings as B
 from setfleet.agents import geometry as G
+from setfleet.agents.simplify import outer_simplify
 from setfleet.protocol.messages import Layers
 from setfleet.world.sensor import FOV_MARGIN_M, cleared
 
@@ -478,7 +479,7 @@ def bound_complexity(est: SetEstimate, max_vertices: int, tol_m: float, max_targ
     zcap = max_vertices if max_target_vertices is None else max_target_vertices
 
     def cap(g: BaseGeometry, n: int) -> BaseGeometry:
-        return G.outer_simplify(g, tol_m) if G.vertex_count(g) > n else g
+        return outer_simplify(g, tol_m) if G.vertex_count(g) > n else g
 
     if est.plain:
         return SetEstimate({j: cap(z, zcap) for j, z in est.targets.items()}, cap(est.undetected, max_vertices))

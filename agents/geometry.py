@@ -376,21 +376,5 @@ def subtract(a: BaseGeometry, b: BaseGeometry) -> BaseGeometry:
     return a if out is None else out
 
 
-def outer_simplify(g: BaseGeometry, tol: float) -> BaseGeometry:
-    """Fewer vertices, still a superset: simplify within tol, then dilate by tol.
-
-    Douglas-Peucker keeps every point of g within tol of the result (Hausdorff
-    distance <= tol), so the dilation by tol covers g. The area added is at most
-    perimeter x tol x 1.04 (mitre corners) on top of the simplification's error.
-    """
-    if g.is_empty or tol <= 0:
-        return g
-    s = _geos("simplify", shapely.simplify, g, tol, preserve_topology=True)
-    if s is None:
-        return g
-    out = _geos("outer_simplify", shapely.buffer, s, tol * (1 + 1e-6) + EPS_M, join_style="mitre", mitre_limit=2.0)
-    return g if out is None else out
-
-
 def vertex_count(g: BaseGeometry) -> int:
     return int(shapely.get_num_coordinates(g))

@@ -18,6 +18,7 @@ from shapely.geometry import MultiPolygon, Point, Polygon, box
 
 from setfleet.agents import estimator as E
 from setfleet.agents import geometry as G
+from setfleet.agents import simplify as S
 
 DIRS = np.linspace(0.0, 2 * math.pi, 1441)[:-1]  # a quarter degree apart
 
@@ -176,10 +177,10 @@ def test_outer_simplify_covers_and_reduces():
     for _ in range(60):
         g = random_set(rng)
         tol = float(rng.uniform(0.05, 2.0))
-        s = G.outer_simplify(g, tol)
+        s = S.outer_simplify(g, tol)
         assert s.covers(g)
     fine = Point(0, 0).buffer(100.0, quad_segs=500)  # 2000 vertices
-    s = G.outer_simplify(fine, 0.25)
+    s = S.outer_simplify(fine, 0.25)
     assert s.covers(fine)
     assert G.vertex_count(s) < G.vertex_count(fine) / 5
     assert s.area - fine.area < 2 * math.pi * 100 * 0.25 * 1.1  # perimeter x tol, a little more

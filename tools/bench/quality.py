@@ -479,6 +479,7 @@ def approximation_overhead(sc, zbars: list) -> dict | None:
 
     from setfleet.agents import estimator as E
     from setfleet.agents import geometry as G
+    from setfleet.agents.simplify import outer_simplify
     from setfleet.agents.node import MAX_SET_VERTICES, SIMPLIFY_TOL_M
 
     r = sc.targets.max_speed_mps * sc.period_s
@@ -497,7 +498,7 @@ def approximation_overhead(sc, zbars: list) -> dict | None:
         grown = motion.grow(z)
         est = grown.area - a0
         # what it adds within free space (outside, the next prediction cuts it off)
-        extra = (shapely.intersection(G.outer_simplify(grown, SIMPLIFY_TOL_M), free).area - grown.area
+        extra = (shapely.intersection(outer_simplify(grown, SIMPLIFY_TOL_M), free).area - grown.area
                  if G.vertex_count(grown) > MAX_SET_VERTICES else 0.0)
         disk.append(est / exact)
         simp.append(extra / exact)
