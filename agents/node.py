@@ -33,11 +33,10 @@ from setfleet.protocol.scenario import Scenario
 log = logging.getLogger(__name__)
 
 # A Zbar or Z_j with more vertices than this, counted without the buildings' holes (as
-# sent), is outer-simplified by SIMPLIFY_TOL_M (it then gains about perimeter x tol of
-# area, agents/simplify.py; below the cap, sets are exact; the holes go back exact
-# after). Every set is decoded, fused and encoded by every neighbour each step, so the
-# caps set the cost: on paper-moving, 256 against 1500 halves the CPU and the log for
-# 0.7 % more mean Phi;
+# sent), is outer-simplified by SIMPLIFY_TOL_M (agents/simplify.py; below the cap, sets
+# are exact; the holes go back exact after). Every set is decoded, fused and encoded by
+# every neighbour each step, so the caps set the cost: on paper-moving, 256 against 1500
+# halves the CPU and the log for 0.7 % more mean Phi;
 # a Z_j (a blob around one target) needs fewer: 128 cuts 15 % of the CPU of 24 UAVs on
 # a ring for 0.1 % more Phi on paper-moving. With static targets sets only shrink, and
 # their vertices grow only with what the cameras cut out: there the larger cap keeps
