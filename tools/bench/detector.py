@@ -99,20 +99,14 @@ def scenario(name: str, steps: int, seed: int, p: float, q: int, rate: float, pl
 
 def run(name: str, steps: int, seed: int, p: float, q: int, rate: float, planner: str | None = None,
         shared: bool = True) -> Run:
-    from setfleet.tools.runlog.audit import audit
     from setfleet.tools.runtime.inprocess import run_inprocess
 
     sc = scenario(name, steps, seed, p, q, rate, planner)
     marks: list[float] = []
     with tempfile.TemporaryDirectory(prefix="setfleet-bd-") as tmp:
         res = run_inprocess(sc, Path(tmp), on_step=lambda k: marks.append(time.process_time()), share_fusions=shared)
-        size = res.log_path.stat().st_size
-        rep = audit(res.log_path)
-    cpu = (marks[-1] - marks[0]) / (len(marks) - 1) * 1000  # steps >= 2: at least two marks
-    free = sc.free_space.area
-    z1 = next((k for k, a in enumerate(rep.undetected_area) if a is not None and a <= ZBAR_FRACTION * free), None)
-    return Run(name, seed, p, q, rate, steps, cpu, size / 1e6, rep.checks, len(rep.violations), len(rep.breaches),
-               rep.all_detected_step, z1, rep.detector_summary(), shared)
+        cpu = (marks[-1] - marks[0]) / (len(marks) - 1) * 1000  # steps >= 2: at least two marks
+        return _audited(sc, (name, seed, p, q, rate, steps), res.log_path, cpu, shared=shared)
 
 
 def run_processes(name: str, steps: int, seed: int, p: float, q: int, rate: float, planner: str | None = None) -> Run:
@@ -121,28 +115,33 @@ def run_processes(name: str, steps: int, seed: int, p: float, q: int, rate: floa
     step 0 to the end of the log, per step; ``uav_cpu_ms``: the UAV processes' alone,
     per UAV step."""
     from setfleet.tools.bench.speed import run_cli
-    from setfleet.tools.runlog.audit import audit
 
     sc = scenario(name, steps, seed, p, q, rate, planner)
     with tempfile.TemporaryDirectory(prefix="setfleet-bd-") as tmp:
         f = Path(tmp) / "scenario.toml"
         f.write_text(sc.to_toml(), encoding="utf-8")
         res = run_cli(f"q{q}-s{seed}", f, Path(tmp) / "run", "processes", extra=("--no-rrd",))
-        log = res.out / "log.mcap"
-        cpu = res.step_cpu_s
-        if res.returncode != 0 or not log.is_file() or not cpu or res.stepping_steps < 1:
+        log, cpu, n = res.out / "log.mcap", res.step_cpu_s, res.stepping_steps
+        if res.returncode != 0 or not log.is_file() or not cpu or n < 1:
             err = (res.out / "bench-stderr.txt").read_text(encoding="utf-8", errors="replace").strip().splitlines()[-5:]
-            raise RuntimeError(f"setfleet run ({name}, seed {seed}, q = {q}) over Zenoh exited {res.returncode}"
+            what = f"exited {res.returncode}" if res.returncode != 0 else "left no log or no stepping CPU"
+            raise RuntimeError(f"setfleet run ({name}, seed {seed}, q = {q}) over Zenoh {what}"
                                + (":\n  " + "\n  ".join(err) if err else ""))
-        size = log.stat().st_size
-        rep = audit(log)
-    n = res.stepping_steps
-    uavs = sum(v for k, v in cpu.items() if k.startswith("uav"))
+        uavs = sum(v for k, v in cpu.items() if k.startswith("uav"))
+        return _audited(sc, (name, seed, p, q, rate, steps), log, sum(cpu.values()) / n * 1000, shared=False,
+                        executor="processes", uav_cpu_ms=uavs / n / sc.uavs.count * 1000)
+
+
+def _audited(sc, key: tuple, log: Path, cpu_ms: float, **how) -> Run:
+    """The Run of one finished run: ``key`` (scenario name, seed, p, q, rate, steps), its
+    log audited, its size, and the step Zbar reached 1 % of the free space."""
+    from setfleet.tools.runlog.audit import audit
+
+    rep = audit(log)
     free = sc.free_space.area
     z1 = next((k for k, a in enumerate(rep.undetected_area) if a is not None and a <= ZBAR_FRACTION * free), None)
-    return Run(name, seed, p, q, rate, steps, sum(cpu.values()) / n * 1000, size / 1e6, rep.checks, len(rep.violations),
-               len(rep.breaches), rep.all_detected_step, z1, rep.detector_summary(), False, "processes",
-               uavs / n / sc.uavs.count * 1000)
+    return Run(*key, cpu_ms, log.stat().st_size / 1e6, rep.checks, len(rep.violations), len(rep.breaches),
+               rep.all_detected_step, z1, rep.detector_summary(), **how)
 
 
 def _median_range(xs: list[float]) -> tuple[float, float, float] | None:
