@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from setfleet.tools.runlog.audit import audit
+from setfleet.tools.bench import at_least
 from setfleet.tools.runlog.logdiff import contents
 from setfleet.protocol.scenario import load_scenario, with_overrides
 
@@ -147,7 +148,7 @@ def plot(results: list[RowResult], path: Path) -> None:
 def add_arguments(p) -> None:
     p.add_argument("--out", default="runs/bench-faults", help="where the runs go")
     p.add_argument("--scenario", default="paper-moving")
-    p.add_argument("--steps", type=int, default=100)
+    p.add_argument("--steps", type=at_least(1), default=100)
     p.add_argument("--planner", default="lawnmower", help="planner for every row (default lawnmower)")
     p.add_argument("--plot", default="docs/faults/phi.png", help="PNG of Phi_k per fault")
     p.add_argument("--only", action="append", help="run only the rows whose name contains this")
@@ -157,6 +158,9 @@ def main(args) -> int:
     from tqdm import tqdm
 
     rows = [r for r in ROWS if not args.only or any(o in r.name for o in args.only)]
+    if not rows:
+        print(f"bench faults: no row matches {args.only} (rows: {', '.join(r.name for r in ROWS)})", file=sys.stderr)
+        return 2
     results = []
     for n, row in enumerate(tqdm(rows, desc="fault rows", unit="row")):
         results.append(run_row(row, Path(args.out) / f"{n:02d}", args.scenario, args.steps, args.planner))

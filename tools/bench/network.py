@@ -32,6 +32,7 @@ import zenoh
 from setfleet.protocol.net import LOOPBACK, free_port
 from setfleet.protocol.scenario import load_scenario, with_overrides
 from setfleet.tools.bench.proxy import FaultProxy
+from setfleet.tools.bench import at_least
 from setfleet.tools.runlog.audit import audit
 from setfleet.tools.runlog.logdiff import contents
 
@@ -227,15 +228,18 @@ def table(results: list[list[NetResult]]) -> str:
 def add_arguments(p) -> None:
     p.add_argument("--out", default="runs/bench-network", help="where the runs go")
     p.add_argument("--scenario", default="paper-moving")
-    p.add_argument("--steps", type=int, default=60)
-    p.add_argument("--at", type=int, default=15, help="the step at which the fault hits")
+    p.add_argument("--steps", type=at_least(2), default=60)
+    p.add_argument("--at", type=at_least(1), default=15, help="the step at which the fault hits")
     p.add_argument("--planner", default="lawnmower")
-    p.add_argument("--repeat", type=int, default=1, help="runs per row (the table gives medians and ranges)")
+    p.add_argument("--repeat", type=at_least(1), default=1, help="runs per row (the table gives medians and ranges)")
     p.add_argument("--only", action="append", help="run only the rows whose name contains this")
     p.add_argument("--json", metavar="FILE", help="write every run as a JSON list of objects")
 
 
 def main(args) -> int:
+    if args.at >= args.steps:
+        print(f"bench network: --at {args.at} must come before the last step (--steps {args.steps})", file=sys.stderr)
+        return 2
     rows = [r for r in ROWS if not args.only or any(o in r.name for o in args.only)]
     if not rows:
         print(f"bench network: no row matches {args.only}", file=sys.stderr)

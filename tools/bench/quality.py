@@ -122,6 +122,8 @@ from pathlib import Path
 
 import numpy as np
 
+from setfleet.tools.bench import at_least
+
 BUILTINS = ("paper-static", "paper-moving", "paper-moving-4", "bare-square")
 VARIANTS = {  # name -> (base, changes to its document)
     "paper-moving-ring300": ("paper-moving", {"comms": {"graph": "ring", "range_m": 300.0}}),
@@ -980,8 +982,8 @@ def _clean(obj):
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--seeds", type=int, help=f"seeds per scenario and planner (default {SEEDS}; --quick: 1)")
-    p.add_argument("--towns", type=int,
+    p.add_argument("--seeds", type=at_least(1), help=f"seeds per scenario and planner (default {SEEDS}; --quick: 1)")
+    p.add_argument("--towns", type=at_least(0),
                    help=f"generated towns: N static and N moving (default {TOWNS}; --quick: 0)")
     p.add_argument("--out", default="runs/bench-quality", help="folder for plots and bench.json")
     p.add_argument("--docs", action="store_true", help="also copy the plots into docs/quality/")
@@ -989,10 +991,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="a small run: 1 seed, 30 steps, no towns, the default planner, mpc and the lawnmower")
     p.add_argument("--scenarios", help=f"comma-separated subset of {','.join(SCENARIOS)}, town-sN, town-mN")
     p.add_argument("--planners", help="comma-separated subset of the planners (default: every one)")
-    p.add_argument("--steps", type=int, help="steps of every run (default: per scenario, see the module doc)")
-    p.add_argument("--static-steps", type=int, default=STATIC_STEPS, help=f"steps of static runs (default {STATIC_STEPS})")
+    p.add_argument("--steps", type=at_least(1), help="steps of every run (default: per scenario, see the module doc)")
+    p.add_argument("--static-steps", type=at_least(1), default=STATIC_STEPS, help=f"steps of static runs (default {STATIC_STEPS})")
     p.add_argument("--keep-positions", action="store_true", help="seeds > 1 keep the scenario's target positions")
-    p.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1), help="parallel runs (processes)")
+    p.add_argument("--jobs", type=at_least(1), default=min(2, os.cpu_count() or 1), help="parallel runs (processes)")
     p.add_argument("--focus", metavar="PLANNER",
                    help="the planner of the plots and the targets (default: the default planner, else the first)")
     p.add_argument("--no-criterion", action="store_true", help="skip the criterion figure (Fig. 2)")

@@ -51,6 +51,7 @@ import time
 from pathlib import Path
 
 from setfleet.protocol.scenario import PLANNERS, Scenario, from_dict, load_scenario, with_overrides
+from setfleet.tools.bench import at_least, int_list
 from setfleet.tools.bench.speed_report import LongRun, Run, report
 from setfleet.tools.bench.stats import (  # noqa: F401 - the statistics lived here; importable from here still
     flat_ratio, fmt, fmt_rtf, median, quantile, sample_steps, table, vertex_peaks, vertex_series)
@@ -75,16 +76,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quick", action="store_true",
                    help="a small, fast version (10 steps, fleets of 3 and 6 on a complete graph, one repeat, no long run), for a test")
     p.add_argument("--out", default="runs/bench-speed", help="folder for the runs and speed.md (default runs/bench-speed)")
-    p.add_argument("--repeat", type=int, default=None, help="runs of each paper scenario, medians printed (default 3; --quick: 1)")
+    p.add_argument("--repeat", type=at_least(1), default=None, help="runs of each paper scenario, medians printed (default 3; --quick: 1)")
     p.add_argument("--planner", choices=PLANNERS, default="lawnmower",
                    help="planner of every run (default lawnmower: the bench measures transport and estimation, not planning)")
-    p.add_argument("--steps", type=int, help="steps of the paper and scaling runs (default the scenario's 100; --quick: 10)")
+    p.add_argument("--steps", type=at_least(1), help="steps of the paper and scaling runs (default the scenario's 100; --quick: 10)")
     p.add_argument("--scenarios", default="paper-static,paper-moving",
                    help="the paper scenarios of the first tables (default paper-static,paper-moving)")
-    p.add_argument("--fleets", default=None, help="fleet sizes of the scaling table (default 3,6,12,24; --quick: 3,6)")
-    p.add_argument("--scale-steps", type=int, default=None,
+    p.add_argument("--fleets", type=int_list(1), default=None, help="fleet sizes of the scaling table (default 3,6,12,24; --quick: 3,6)")
+    p.add_argument("--scale-steps", type=at_least(1), default=None,
                    help="steps of the scaling runs (default 40: the sets reach their size in about 20; --quick: --steps)")
-    p.add_argument("--hosted-fleets", default=None,
+    p.add_argument("--hosted-fleets", type=int_list(1), default=None,
                    help=f"fleet sizes of the scaling table also run with their UAVs in {HOSTED_PROCESSES} processes "
                         "(--uavs-per-process; default 12,24; --quick: none)")
     p.add_argument("--scale-graphs", default=None,
@@ -94,7 +95,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="skip issue 13's 48 UAVs on the 3 km town (6 x 6 tiles, ring, 20 steps; run with their UAVs in "
                         f"{HOSTED_PROCESSES} processes too; --quick: skipped)")
     p.add_argument("--config", metavar="FILE", help="a Zenoh JSON5 configuration file for every processes run (setfleet run --config)")
-    p.add_argument("--long-steps", type=int, default=1000, help="steps of the long in-process run (0: none; --quick: none)")
+    p.add_argument("--long-steps", type=at_least(0), default=1000, help="steps of the long in-process run (0: none; --quick: none)")
     p.add_argument("--plots", metavar="DIR",
                    help="folder for the PNG plots and a copy of speed.md (default docs/speed in the source tree; --quick: OUT)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -335,7 +336,7 @@ def main(args) -> int:
     quick = args.quick
     repeat = args.repeat if args.repeat is not None else (1 if quick else 3)
     steps = args.steps if args.steps is not None else (10 if quick else None)
-    fleets = [int(x) for x in (args.fleets if args.fleets is not None else ("3,6" if quick else "3,6,12,24")).split(",") if x.strip()]
+    fleets = args.fleets if args.fleets is not None else ([3, 6] if quick else [3, 6, 12, 24])
     long_steps = 0 if quick else args.long_steps
     out = Path(args.out)
     plots = Path(args.plots) if args.plots else (out if quick else REPO / "docs" / "speed")
@@ -355,7 +356,7 @@ def main(args) -> int:
     graphs = [g for g in (args.scale_graphs or ("complete" if quick else "complete,ring")).split(",") if g.strip()]
     scale_steps = args.scale_steps if args.scale_steps is not None else (steps if quick else 40)
     scaled = {f"scale-{n}-{g}": fleet_scenario(n, scale_steps, args.planner, graph=g) for g in graphs for n in fleets}
-    hosted = {int(x) for x in (args.hosted_fleets if args.hosted_fleets is not None else ("" if quick else "12,24")).split(",") if x.strip()}
+    hosted = set(args.hosted_fleets if args.hosted_fleets is not None else ([] if quick else [12, 24]))
     big = [] if quick or args.no_town_48 else [TOWN_48_KEY]
     for key in big:  # issue 13's 3 km town, whatever --fleets asks: its target is for this one
         scaled[key] = fleet_scenario(48, TOWN_48_STEPS, args.planner, graph="ring", tiles=(6, 6))
