@@ -197,8 +197,8 @@ def test_salvage_recovers_every_step_before_a_recorder_kill(tmp_path):
     a = audit(tmp_path / "salvaged.mcap")
     assert a.ok, a.text()
     c = contents(tmp_path / "salvaged.mcap")
-    for k in steps:
-        assert all((f"uav/{i}/fused", k) in c for i in range(3))
+    for k in steps:  # every channel of every whole step, the protobuf estimates too
+        assert all((f"uav/{i}/{kind}", k) in c for i in range(3) for kind in ("fused", "estimate", "detections", "state"))
 
 
 def test_a_fleet_through_a_router(tmp_path):

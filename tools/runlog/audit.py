@@ -212,6 +212,8 @@ def audit(path: str | Path) -> AuditReport:
         _audit_step(rep, current, step_msgs)
     rep.messages = dict(counts)
     t = rep.truth_steps
+    if not t:  # an audit that checked nothing proves nothing: not OK
+        rep.breaches.append("no step with its world/truth in the log: nothing to audit")
     if t and t != list(range(t[-1] + 1)):
         missing = sorted(set(range(t[-1] + 1)) - set(t))
         rep.breaches.append(f"steps without world/truth before the last one: {missing[:10]}")

@@ -14,12 +14,14 @@ from __future__ import annotations
 
 import json
 import os
+import struct
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Iterator
 
 import mcap.writer
 import zstandard
+from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
@@ -194,20 +196,39 @@ def rest_of(topic: str) -> str:
     return parts[2] if len(parts) == 3 and parts[0] == keys.ROOT else topic
 
 
+def _reader(f):
+    """The mcap library's reader, which meets a file too short for its magic or a record
+    header with a bare ``struct.error``: that is a file that is not a (whole) MCAP log."""
+    try:
+        return make_reader(f)
+    except struct.error as exc:
+        raise McapError(f"not an MCAP file: {exc}") from None
+
+
 def read_metadata(path: str | Path) -> dict[str, dict[str, str]]:
     with open(path, "rb") as f:
-        reader = make_reader(f)
-        return {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+        reader = _reader(f)
+        try:
+            return {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+        except struct.error as exc:
+            raise McapError(f"a record cut short: {exc}") from None
 
 
 def iter_messages(path: str | Path) -> Iterator[LoggedMessage]:
     """Every message in log-time order (which is step order)."""
     with open(path, "rb") as f:
-        reader = make_reader(f)
-        for _schema, channel, message in reader.iter_messages(log_time_order=True):
-            rest = rest_of(channel.topic)
-            try:
-                kind, _ = keys.parse(rest)
-            except ValueError:
-                kind = "unknown"
-            yield LoggedMessage(channel.topic, rest, kind, message.log_time, message.data, channel.message_encoding)
+        reader = _reader(f)
+        try:
+            yield from _messages(reader)
+        except struct.error as exc:
+            raise McapError(f"a record cut short: {exc}") from None
+
+
+def _messages(reader) -> Iterator[LoggedMessage]:
+    for _schema, channel, message in reader.iter_messages(log_time_order=True):
+        rest = rest_of(channel.topic)
+        try:
+            kind, _ = keys.parse(rest)
+        except ValueError:
+            kind = "unknown"
+        yield LoggedMessage(channel.topic, rest, kind, message.log_time, message.data, channel.message_encoding)

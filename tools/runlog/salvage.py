@@ -14,11 +14,15 @@ from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
 
+from google.protobuf.message import DecodeError
 from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from setfleet.protocol import wire
 from setfleet.tools.runlog.reader import TolerantRecords
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
 @dataclass
@@ -49,17 +53,32 @@ def _scan(path: Path):
     return schemas, channels, messages, metadata, records.damage
 
 
+def _step(m: Message, channel: Channel, schemas: dict[int, Schema]) -> int | None:
+    """The step a message belongs to, read from its payload in its channel's encoding
+    (JSON, or the protobuf of the estimates), or None if it holds none."""
+    if channel.message_encoding == wire.MESSAGE_ENCODING:
+        schema = schemas.get(channel.schema_id)
+        pb = wire.PB.get(schema.name.rpartition(".")[2]) if schema is not None else None
+        try:
+            return pb.FromString(m.data).step if pb is not None else None
+        except DecodeError:
+            return None
+    try:
+        step = json.loads(m.data)["step"]
+    except (ValueError, KeyError, TypeError):
+        return None
+    return step if isinstance(step, int) else None
+
+
 def salvage(src: str | Path, dst: str | Path) -> SalvageReport:
     schemas, channels, messages, metadata, damage = _scan(Path(src))
     by_step: dict[int, list[Message]] = defaultdict(list)
     for m in messages:
         if m.channel_id not in channels:
             continue
-        try:
-            step = json.loads(m.data)["step"]
-        except (ValueError, KeyError, TypeError):
-            continue
-        by_step[step].append(m)
+        step = _step(m, channels[m.channel_id], schemas)
+        if step is not None:
+            by_step[step].append(m)
     steps = sorted(by_step)
     dropped = None
     # Messages of a step can arrive after the next step's first ones, so more than the
@@ -110,13 +129,24 @@ def add_parser(sub) -> None:
 
 
 def main(args) -> int:
-    if not Path(args.src).is_file():
-        print(f"setfleet salvage: no such file {args.src}", file=sys.stderr)
+    src, dst = Path(args.src), Path(args.dst)
+    if not src.is_file():
+        print(f"setfleet salvage: no such file {src}", file=sys.stderr)
         return 2
-    rep = salvage(args.src, args.dst)
+    if dst.exists() and dst.resolve() == src.resolve():
+        print(f"setfleet salvage: OUT is IN ({src}): the damaged log would be overwritten; give another OUT", file=sys.stderr)
+        return 2
+    with open(src, "rb") as f:
+        if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+            print(f"setfleet salvage: {src} is not an MCAP file (it does not start with the MCAP magic)", file=sys.stderr)
+            return 2
+    rep = salvage(src, dst)
     print(f"read {rep.messages_read} messages; wrote {rep.messages_written} in {rep.steps_written} steps to {args.dst}")
     if rep.damage:
         print(f"damage: {rep.damage}" + (f"; step {rep.dropped_step} was incomplete and is left out" if rep.dropped_step is not None else ""))
     else:
         print("the log was intact")
+    if rep.steps_written == 0:
+        print("setfleet salvage: no complete step to keep", file=sys.stderr)
+        return 1
     return 0
