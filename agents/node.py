@@ -22,7 +22,7 @@ from setfleet.agents import holes as H
 from setfleet.agents.geometry import EMPTY
 from setfleet.agents.model import derive
 from setfleet.agents.planners import make_planner
-from setfleet.agents.planners.base import Neighbour, PlanContext
+from setfleet.agents.planners.base import Guarded, Neighbour, PlanContext
 from setfleet.agents.shared import SharedBases
 from setfleet.protocol import graph, keys
 from setfleet.protocol.bus import Actor, Outbox
@@ -71,7 +71,7 @@ class UavActor(Actor):
         self.max_target_vertices = MAX_TARGET_VERTICES if moving else MAX_SET_VERTICES_STATIC
         self.layer_scale = LAYER_VERTEX_SCALE if moving else 1.0
         self.links = LinkModel(scenario.faults, scenario.seed)
-        self.planner = make_planner(scenario, uav, self.model)
+        self.planner = Guarded(make_planner(scenario, uav, self.model))
         self.neighbours = self.model.neighbours
         self.live = set(self.neighbours)  # alive, by liveliness
         self.waiting_for: set[int] = set()  # neighbours served at this step
@@ -141,8 +141,8 @@ class UavActor(Actor):
 
     def stats(self) -> dict:
         # REPAIRS is per process: in a processes run, this UAV's.
-        return {"timings": {k: v for k, v in self.timings.items()}, "resyncs": self.resyncs, "skipped": self.skipped,
-                "repairs": dict(G.REPAIRS), "cuts": dict(self.bases.counts)}
+        return {"timings": dict(self.timings), "resyncs": self.resyncs, "skipped": self.skipped, "repairs": dict(G.REPAIRS),
+                "cuts": dict(self.bases.counts), "planner_errors": self.planner.errors, "planner_first_error": self.planner.first}
 
     # --- actor interface ------------------------------------------------------------
     def subscriptions(self) -> list[str]:

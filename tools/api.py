@@ -162,7 +162,7 @@ def run(scenario: Scenario, out: str | Path | None = None, *, executor: str = "i
             if mapper is not None:
                 mapper.close()
         extra = {"executor": "inprocess", "messages_published": res.published, "messages_recorded": res.recorded,
-                 "rejected": res.rejected, "geometry_repairs": res.repairs}
+                 "rejected": res.rejected, "geometry_repairs": res.repairs, "planner_errors": res.planner_errors}
         wall = res.wall_s
     else:
         from setfleet.tools.runtime.supervisor import run_processes
@@ -173,7 +173,8 @@ def run(scenario: Scenario, out: str | Path | None = None, *, executor: str = "i
                                   uavs_per_process=uavs_per_process)
         res = run_processes(scenario, out, run_id, opts)
         extra = {"executor": "processes", "messages_published": res.published, "messages_recorded": res.recorded,
-                 "rejected": res.rejected, "geometry_repairs": res.repairs, "unauthenticated": res.unauthenticated,
+                 "rejected": res.rejected, "geometry_repairs": res.repairs, "planner_errors": res.planner_errors,
+                 "unauthenticated": res.unauthenticated,
                  "startup_s": res.startup_s,
                  "exit_codes": res.exit_codes}
         wall = res.wall_s

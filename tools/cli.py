@@ -85,7 +85,12 @@ def cmd_run(args) -> int:
         print(S.table(res.summary))
         print(f"wrote {out / 'log.mcap'}, " + ("" if args.no_rrd else f"{rrd}, ") + f"{out / 'summary.json'}")
         print(f"replay: setfleet replay {out / 'log.mcap'} --spawn" + ("" if args.no_rrd else f"   (or open {rrd} in the Rerun viewer)"))
-    return 0 if res.ok else 1
+    failed = res.summary.get("planner_errors") or {}
+    for uav, e in sorted(failed.items(), key=lambda t: int(t[0])):
+        log = out / "logs" / f"uav-{uav}.log"
+        print(f"setfleet run: uav {uav}'s planner failed at {e['count']} step{'s' * (e['count'] != 1)} (first, {e['first']}); "
+              f"it held its heading there (traceback in {log if log.exists() else 'the log above'})", file=sys.stderr)
+    return 0 if res.ok and not failed else 1
 
 
 def cmd_check(args) -> int:

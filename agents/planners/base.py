@@ -7,6 +7,8 @@ the turns for the next steps, of which the node applies the first (receding hori
 
 from __future__ import annotations
 
+import logging
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
@@ -15,6 +17,8 @@ from setfleet.agents.estimator import SetEstimate
 from setfleet.agents.model import UavModel, derive
 from setfleet.protocol.scenario import Scenario
 from setfleet.world.sensor import SensorModel
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -63,3 +67,35 @@ class Planner(ABC):
 
     @abstractmethod
     def plan(self, ctx: PlanContext) -> Plan: ...
+
+
+class Guarded:
+    """A planner whose failures cost a step of guidance, never the fleet.
+
+    A planner that raises, or returns no finite first turn, would leave its UAV without
+    a pose to publish: in lockstep the world and every neighbour then wait for it, and
+    the run stalls (a plugin that raised at step 3 held a fleet for the supervisor's 30 s
+    without progress, and left no summary). So the UAV holds its heading for that step
+    and goes on; its sets, and so the guarantee, do not depend on the planner. Every
+    failure is counted (``errors``, in the run's summary as ``planner_errors``), the
+    first is logged with its traceback and kept (``first``)."""
+
+    def __init__(self, planner: Planner):
+        self.planner = planner
+        self.errors = 0
+        self.first: str | None = None
+
+    def plan(self, ctx: PlanContext) -> Plan:
+        try:
+            plan = self.planner.plan(ctx)
+            if not plan.turns or not all(isinstance(t, (int, float)) and math.isfinite(t) for t in plan.turns):
+                raise ValueError(f"a plan needs finite turns, got {plan.turns!r}")
+            return plan
+        except Exception as exc:  # a planner's bug, whatever it is: see the class
+            self.errors += 1
+            if self.first is None:
+                self.first = f"step {ctx.step}: {type(exc).__name__}: {exc}"
+                log.exception("uav %d: the planner failed at step %d; the UAV holds its heading", ctx.uav, ctx.step)
+            elif self.errors in (10, 100) or self.errors % 1000 == 0:
+                log.error("uav %d: the planner has failed %d times", ctx.uav, self.errors)
+            return rollout(ctx.pose, (0.0,), ctx.scenario)

@@ -34,6 +34,22 @@ class Circler(Planner):
 
 class NotAPlanner:
     pass
+
+
+class Boom(Planner):
+    """Circles, but raises at step 3."""
+
+    def plan(self, ctx: PlanContext) -> Plan:
+        if ctx.step == 3:
+            raise RuntimeError("boom at step 3")
+        return rollout(ctx.pose, (self.scenario.uavs.max_turn_rad,), self.scenario)
+
+
+class NoTurn(Planner):
+    """Returns a plan with no finite turn."""
+
+    def plan(self, ctx: PlanContext) -> Plan:
+        return rollout(ctx.pose, (float("nan"),), self.scenario)
 '''
 
 
@@ -156,3 +172,42 @@ def test_the_example_of_docs_api_runs(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     exec(compile(code, "docs/api.md", "exec"), {})
     assert (tmp_path / "runs" / "api-demo" / "log.mcap").is_file()
+
+
+def held_at(log: Path, step: int) -> bool:
+    """Every UAV held its heading into step + 1 and circled on either side."""
+    turn = api.load_scenario("paper-static").uavs.max_turn_rad
+    for seq in headings(log).values():
+        d = [(b - a + math.pi) % (2 * math.pi) - math.pi for a, b in zip(seq, seq[1:])]
+        if d[step] != pytest.approx(0.0, abs=1e-9) or any(x != pytest.approx(turn, abs=1e-9) for i, x in enumerate(d) if i != step):
+            return False
+    return True
+
+
+def test_a_planner_that_raises_costs_its_uav_a_step_of_guidance_not_the_run(plugin_dir, tmp_path):
+    # It used to stall a fleet over Zenoh (the UAV published nothing for the step, and
+    # every lockstep peer waited) and to end an in-process run in a traceback.
+    sc = api.load_scenario("paper-static", steps=STEPS, **{"planner.kind": "my_circler:Boom"})
+    res = api.run(sc, tmp_path / "out", executor="inprocess", rrd=False)
+    assert res.ok and res.summary["containment"]["checks"] > 0
+    assert res.summary["planner_errors"] == {str(i): {"count": 1, "first": "step 3: RuntimeError: boom at step 3"} for i in range(3)}
+    assert held_at(res.log_path, 3)
+    nan = api.run(api.load_scenario("paper-static", steps=STEPS, **{"planner.kind": "my_circler:NoTurn"}), tmp_path / "nan",
+                  executor="inprocess", rrd=False)
+    assert nan.ok and {e["count"] for e in nan.summary["planner_errors"].values()} == {STEPS}
+    assert "a plan needs finite turns" in nan.summary["planner_errors"]["0"]["first"]
+    assert api.run(api.load_scenario("paper-static", steps=STEPS, **{"planner.kind": "my_circler:Circler"}), tmp_path / "ok",
+                   executor="inprocess", rrd=False).summary["planner_errors"] == {}
+
+
+@pytest.mark.slow
+def test_over_zenoh_a_planner_that_raises_is_reported_and_the_run_ends(plugin_dir, tmp_path):
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(plugin_dir), os.environ.get("PYTHONPATH", "")])}
+    out = tmp_path / "out"
+    r = subprocess.run([*SETFLEET, "run", "paper-static", "--planner", "my_circler:Boom", "--steps", str(STEPS), "--out",
+                        str(out), "--quiet", "--no-rrd"], capture_output=True, text=True, timeout=240, env=env, cwd=tmp_path)
+    assert r.returncode == 1, r.stderr
+    assert "uav 1's planner failed at 1 step (first, step 3: RuntimeError: boom at step 3)" in r.stderr
+    assert "no progress" not in r.stderr
+    assert "RuntimeError: boom at step 3" in (out / "logs" / "uav-1.log").read_text()
+    assert held_at(out / "log.mcap", 3)

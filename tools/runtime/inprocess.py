@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import time
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
@@ -38,6 +38,7 @@ class InProcessResult:
     uavs: list[UavActor]
     repairs: dict[str, int]  # GEOS results redone, by operation
     fusions_shared: int = 0  # intersections taken from the memo, computed before by some UAV (agents/memo.py)
+    planner_errors: dict[str, dict] = field(default_factory=dict)  # UAV -> {count, first}: steps it held its heading
 
 
 def run_inprocess(
@@ -88,5 +89,6 @@ def run_inprocess(
     rejected: Counter[str] = Counter()
     for a in [world, *uavs, recorder]:
         rejected.update(a.rejected)
+    errors = {str(u.uav): {"count": u.planner.errors, "first": u.planner.first} for u in uavs if u.planner.errors}
     return InProcessResult(log_path, wall, bus.published, recorder.recorded, dict(rejected), uavs,
-                           dict(Counter(G.REPAIRS) - repairs_before), memo.hits if memo is not None else 0)
+                           dict(Counter(G.REPAIRS) - repairs_before), memo.hits if memo is not None else 0, errors)

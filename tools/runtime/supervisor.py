@@ -96,6 +96,7 @@ class ProcessesResult:
     unauthenticated: int = 0
     stats: dict[str, dict] = field(default_factory=dict)
     repairs: dict[str, int] = field(default_factory=dict)  # GEOS results redone, by operation
+    planner_errors: dict[str, dict] = field(default_factory=dict)  # UAV -> {count, first}: steps it held its heading
 
 
 def plan_processes(sc: Scenario, out: Path, run_id: str, args) -> tuple[list[Proc], ZenohOptions]:
@@ -472,4 +473,6 @@ def _collect(out: Path, procs: list[Proc], wall: float, startup: float | None) -
         exit_codes={p.name: p.popen.returncode for p in procs if p.popen is not None},
         unauthenticated=sum(s.get("unauthenticated", 0) for s in stats.values()),
         stats=stats,
+        planner_errors={name.split("-", 1)[1]: {"count": s["planner_errors"], "first": s.get("planner_first_error")}
+                        for name, s in stats.items() if name.startswith("uav-") and s.get("planner_errors")},
     )
