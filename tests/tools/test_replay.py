@@ -137,6 +137,18 @@ def test_a_log_cut_before_its_scenario_is_refused(log, tmp_path, capsys):
     assert not (tmp_path / "recording.rrd").exists()
 
 
+@pytest.mark.parametrize("args, says", [
+    (["--step", "3"], "--step K is the step of a --screenshot"),
+    (["--screenshot", "x.png", "--step", "-1"], "--step K is the step of a --screenshot, K >= 0"),
+    (["--screenshot", "x.png", "--step", str(STEPS)], f"--step {STEPS}: the log holds steps 0..{STEPS - 1}"),
+])
+def test_a_step_the_log_does_not_hold_is_refused_before_any_screenshot(log, tmp_path, capsys, args, says):
+    # A step past the log's end gave the picture of the last one, under the name asked.
+    assert setfleet(["replay", str(log), "--save", str(tmp_path / "x.rrd"), *[str(tmp_path / a) if a.endswith(".png") else a
+                                                                              for a in args]]) == 2
+    assert says in capsys.readouterr().err and not (tmp_path / "x.png").exists()
+
+
 def test_not_an_mcap_file_is_refused(tmp_path):
     junk = tmp_path / "log.mcap"
     junk.write_bytes(b"not a log at all" * 10)

@@ -47,6 +47,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 def cmd_replay(args) -> int:
     log = Path(args.log)
+    if args.step is not None and (args.step < 0 or not args.screenshot):
+        print("setfleet replay: --step K is the step of a --screenshot, K >= 0", file=sys.stderr)
+        return 2
     rrd = Path(args.save) if args.save else log.parent / "recording.rrd"
     t0 = time.perf_counter()
     try:
@@ -62,6 +65,10 @@ def cmd_replay(args) -> int:
     if res.skipped:
         print(f"setfleet replay: left out {res.skipped} messages that did not decode", file=sys.stderr)
     if args.screenshot:
+        if args.step is not None and (res.last_step is None or args.step > res.last_step):
+            print(f"setfleet replay: --step {args.step}: the log holds "
+                  + (f"steps 0..{res.last_step}" if res.last_step is not None else "no step"), file=sys.stderr)
+            return 2
         if find_chromium() is None:
             print("setfleet replay: --screenshot needs Chromium (apt-get install chromium, or set $CHROMIUM)", file=sys.stderr)
             return 1
