@@ -52,6 +52,13 @@ def load_scenario(spec: str | Path, **overrides: Any) -> Scenario:
     return with_overrides(sc, **overrides) if overrides else sc
 
 
+def _processes_extra(res) -> dict:
+    """What a processes run adds to its summary."""
+    return {"executor": "processes", "messages_published": res.published, "messages_recorded": res.recorded,
+            "rejected": res.rejected, "geometry_repairs": res.repairs, "planner_errors": res.planner_errors,
+            "unauthenticated": res.unauthenticated, "startup_s": res.startup_s, "exit_codes": res.exit_codes}
+
+
 @dataclass
 class RunResult:
     """What a run left: its folder, log, summary and (unless ``rrd=False``) recording."""
@@ -171,12 +178,16 @@ def run(scenario: Scenario, out: str | Path | None = None, *, executor: str = "i
                                   realtime=realtime, time_scale=time_scale, spawn=spawn, rerun_connect=rerun_connect,
                                   no_rrd=not rrd, quiet=not progress, hosts=hosts, router_restarts=router_restarts,
                                   uavs_per_process=uavs_per_process)
-        res = run_processes(scenario, out, run_id, opts)
-        extra = {"executor": "processes", "messages_published": res.published, "messages_recorded": res.recorded,
-                 "rejected": res.rejected, "geometry_repairs": res.repairs, "planner_errors": res.planner_errors,
-                 "unauthenticated": res.unauthenticated,
-                 "startup_s": res.startup_s,
-                 "exit_codes": res.exit_codes}
+        try:
+            res = run_processes(scenario, out, run_id, opts)
+        except SupervisorError as exc:
+            # The log of a failed run is still whole (the recorder finishes it last): its
+            # audit and the failure go to summary.json, so that nothing of the run is lost.
+            if exc.result is not None and (out / "log.mcap").exists():
+                S.write(out, S.build(audit(out / "log.mcap"), run_id, exc.result.wall_s, scenario.period_s,
+                                     **_processes_extra(exc.result), error=str(exc)))
+            raise
+        extra = _processes_extra(res)
         wall = res.wall_s
     rep = audit(out / "log.mcap")
     summ = S.build(rep, run_id, wall, scenario.period_s, **extra)

@@ -79,6 +79,9 @@ def cmd_run(args) -> int:
         return 2
     except api.SupervisorError as exc:
         print(f"setfleet run: {exc}", file=sys.stderr)
+        if (out / "summary.json").exists():
+            print(f"setfleet run: what the run left is audited in {out / 'summary.json'} (setfleet check {out / 'log.mcap'})",
+                  file=sys.stderr)
         return 1
     rrd = out / "recording.rrd"
     if not args.quiet:

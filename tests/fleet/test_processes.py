@@ -190,6 +190,8 @@ def test_salvage_recovers_every_step_before_a_recorder_kill(tmp_path):
         os.kill(pids["recorder"], signal.SIGKILL)
         _, err = p.communicate(timeout=30)
         assert p.returncode == 1 and "recorder exited" in err
+    s = json.loads((out / "summary.json").read_text())  # a failed run still says what it left
+    assert "recorder exited" in s["error"] and s["exit_codes"]["recorder"] == -signal.SIGKILL
     rep = salvage(out / "log.mcap", tmp_path / "salvaged.mcap")
     assert rep.damage is not None
     steps = steps_in(tmp_path / "salvaged.mcap")

@@ -59,7 +59,12 @@ def startup_timeout_s(processes: int) -> float:
 
 
 class SupervisorError(SetfleetError, RuntimeError):
-    pass
+    """The run failed; ``result`` is what the processes left (counters, exit codes), for a
+    summary of the log they wrote."""
+
+    def __init__(self, message: str, result: "ProcessesResult | None" = None):
+        super().__init__(message)
+        self.result = result
 
 
 class _Abort(Exception):
@@ -267,7 +272,7 @@ def _run_processes(sc: Scenario, out: Path, run_id: str, args) -> ProcessesResul
     if interrupted:
         raise KeyboardInterrupt
     if error:
-        raise SupervisorError(error)
+        raise SupervisorError(error, result)
     return result
 
 
