@@ -53,7 +53,7 @@ def cmd_replay(args) -> int:
     rrd = Path(args.save) if args.save else log.parent / "recording.rrd"
     t0 = time.perf_counter()
     try:
-        res = M.log_to_rrd(log, rrd)
+        res = _to_rrd(log, rrd)
     except ReplayError as exc:
         print(f"setfleet replay: {exc}", file=sys.stderr)
         return 1
@@ -79,7 +79,7 @@ def cmd_replay(args) -> int:
             else:  # the viewer shows the last step it has: give it steps 0..K only
                 with tempfile.TemporaryDirectory(prefix="setfleet-replay-") as d:
                     part = Path(d) / f"step{args.step}.rrd"
-                    M.log_to_rrd(log, part, max_step=args.step)
+                    _to_rrd(log, part, args.step)
                     screenshot(part, args.screenshot, width=w, height=h, timeout=args.timeout)
         except (ScreenshotError, ValueError) as exc:
             print(f"setfleet replay: screenshot: {exc}", file=sys.stderr)
@@ -91,6 +91,21 @@ def cmd_replay(args) -> int:
     if args.web:
         return _serve_web(rrd, args.web_port)
     return 0
+
+
+def _to_rrd(log: Path, rrd: Path, max_step: int | None = None) -> "M.ReplayResult":
+    """:func:`log_to_rrd` with a bar of its steps on a terminal (a 24-UAV log of 1000
+    steps takes minutes)."""
+    from tqdm import tqdm
+
+    try:
+        steps = read_log(log).scenario.steps
+    except ReplayError:
+        steps = None  # log_to_rrd says why
+    if steps is not None and max_step is not None:
+        steps = min(steps, max_step + 1)
+    with tqdm(total=steps, desc="recording.rrd", unit="step", disable=None, leave=False) as bar:
+        return M.log_to_rrd(log, rrd, max_step=max_step, on_step=lambda k: bar.update(max(0, k + 1 - bar.n)))
 
 
 def map_ready(img) -> bool:
