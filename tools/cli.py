@@ -79,9 +79,8 @@ def cmd_run(args) -> int:
         return 2
     except api.SupervisorError as exc:
         print(f"setfleet run: {exc}", file=sys.stderr)
-        if (out / "summary.json").exists():
-            print(f"setfleet run: what the run left is audited in {out / 'summary.json'} (setfleet check {out / 'log.mcap'})",
-                  file=sys.stderr)
+        if (out / "summary.json").exists():  # on stdout: the error stays stderr's last line, for scripts
+            print(f"what the run left is audited in {out / 'summary.json'} (setfleet check {out / 'log.mcap'})")
         return 1
     rrd = out / "recording.rrd"
     if not args.quiet:
