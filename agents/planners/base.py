@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import math
+import numbers
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
@@ -88,7 +89,7 @@ class Guarded:
     def plan(self, ctx: PlanContext) -> Plan:
         try:
             plan = self.planner.plan(ctx)
-            if not plan.turns or not all(isinstance(t, (int, float)) and math.isfinite(t) for t in plan.turns):
+            if not plan.turns or not all(isinstance(t, numbers.Real) and math.isfinite(t) for t in plan.turns):
                 raise ValueError(f"a plan needs finite turns, got {plan.turns!r}")
             return plan
         except Exception as exc:  # a planner's bug, whatever it is: see the class
