@@ -61,8 +61,8 @@ class UavActor(Actor):
         self.wall_period_s = wall_period_s  # None: lockstep; else realtime, deadlines
         self.deadline: float | None = None
         self.overdue: list[tuple[Estimate, float]] = []  # realtime: estimates past their step
-        self.scenario = scenario
-        self.uav = uav
+        self.scenario, self.uav = scenario, uav
+        self.stops_on_error = True  # a step it could not finish would hold every lockstep peer: a dead peer is better
         self.name = f"uav/{uav}"
         self.model = derive(scenario, uav)
         self.sensor, self.motion, self.free = self.model.sensor, self.model.motion, self.model.free

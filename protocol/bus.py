@@ -33,6 +33,11 @@ class Actor(ABC):
     def __init__(self) -> None:
         self.rejected: Counter[str] = Counter()  # reason -> count
         self.published = 0
+        # An actor that raises on a message is counted (``rejected["error"]``) and kept
+        # alive; one that sets this is stopped instead, when it has its process to itself,
+        # so that its peers go on without it as after a kill (a UAV that raises mid-step
+        # never publishes that step, and a live UAV that never publishes stalls them all).
+        self.stops_on_error = False
         # Wall-clock seconds since the epoch, set by a real transport. Lockstep logic
         # never reads it; realtime mode (deadlines instead of barriers) does.
         self.clock: Callable[[], float] | None = None

@@ -96,6 +96,7 @@ def main(prog: str, make_actor: Callable[[Scenario, argparse.Namespace], Actor |
                     # A process's own counts go with its first actor, once.
                     "unauthenticated": bus.unauthenticated if actor is actors[0] else 0,
                     "done": actor.done,
+                    "stopped_on_error": bus.failed,
                     "wall_s": time.monotonic() - t0,
                     "startup_s": (bus.started_at - t0) if bus.started_at else None,
                     "max_rss_mb": peak_rss_mb(),
@@ -106,7 +107,7 @@ def main(prog: str, make_actor: Callable[[Scenario, argparse.Namespace], Actor |
                     stats.pop("repairs", None)  # the process's GEOS repairs, counted once
                 Path(args.stats.replace("{name}", actor.name.replace("/", "-"))).write_text(json.dumps(stats), encoding="utf-8")
     done = all(a.done or getattr(a, "until_stopped", False) for a in actors)
-    rc = 0 if done else 130  # 130: stopped before the end
+    rc = 1 if bus.failed else 0 if done else 130  # 130: stopped before the end
     if not bus.closed_cleanly:
         # Zenoh's threads are still blocked behind a dead link: leave without them.
         logging.warning("%s: the Zenoh session did not close in time; leaving anyway", prog)

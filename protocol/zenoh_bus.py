@@ -159,6 +159,7 @@ class ZenohBus:
         self.unauthenticated = 0
         self.started_at: float | None = None
         self.closed_cleanly = True
+        self.failed = False  # an actor stopped on its own error (Actor.stops_on_error)
         # Several actors: each one's subscriptions, and which of them take a key (cached).
         self._local = [tuple(a.subscriptions()) for a in self.actors] if len(self.actors) > 1 else None
         self._takers: dict[str, list[int]] = {}
@@ -339,6 +340,11 @@ class ZenohBus:
                 return
         try:
             actor.on_message(rest, payload, st.out)
-        except Exception:  # an actor bug must not take the process down mid-run
+        except Exception:  # an actor bug must not take the process down mid-run ...
             log.exception("%s failed on a message on %s", actor.name, rest)
             actor.rejected["error"] += 1
+            if actor.stops_on_error and len(self.actors) == 1:  # ... unless a dead peer is better (Actor)
+                log.error("%s stops: its peers go on without it", actor.name)
+                self.failed = True
+                self.stop.set()
+                self.hurry.set()

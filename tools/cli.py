@@ -92,7 +92,10 @@ def cmd_run(args) -> int:
         log = out / "logs" / f"uav-{uav}.log"
         print(f"setfleet run: uav {uav}'s planner failed at {e['count']} step{'s' * (e['count'] != 1)} (first, {e['first']}); "
               f"it held its heading there (traceback in {log if log.exists() else 'the log above'})", file=sys.stderr)
-    return 0 if res.ok and not failed else 1
+    for name in res.summary.get("stopped_on_error") or []:
+        print(f"setfleet run: {name} raised and stopped, and the fleet went on without it (see "
+              f"{out / 'logs' / (name.replace('/', '-') + '.log')})", file=sys.stderr)
+    return 0 if res.ok and not failed and not res.summary.get("stopped_on_error") else 1
 
 
 def cmd_check(args) -> int:

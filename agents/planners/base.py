@@ -73,10 +73,11 @@ class Planner(ABC):
 class Guarded:
     """A planner whose failures cost a step of guidance, never the fleet.
 
-    A planner that raises, or returns no finite first turn, would leave its UAV without
-    a pose to publish: in lockstep the world and every neighbour then wait for it, and
-    the run stalls (a plugin that raised at step 3 held a fleet for the supervisor's 30 s
-    without progress, and left no summary). So the UAV holds its heading for that step
+    A planner that raises, or returns a turn or an announced position that is not a
+    finite number, would leave its UAV without a step to publish: in lockstep the world
+    and every neighbour then wait for it, and the run stalls (a plugin that raised at
+    step 3 held a fleet for the supervisor's 30 s without progress, and left no
+    summary). So the UAV holds its heading for that step
     and goes on; its sets, and so the guarantee, do not depend on the planner. Every
     failure is counted (``errors``, in the run's summary as ``planner_errors``), the
     first is logged with its traceback and kept (``first``)."""
@@ -91,6 +92,8 @@ class Guarded:
             plan = self.planner.plan(ctx)
             if not plan.turns or not all(isinstance(t, numbers.Real) and math.isfinite(t) for t in plan.turns):
                 raise ValueError(f"a plan needs finite turns, got {plan.turns!r}")
+            if not all(len(p) == 2 and all(isinstance(c, numbers.Real) and math.isfinite(c) for c in p) for p in plan.positions):
+                raise ValueError("a plan's positions are finite (x, y) pairs")  # the UAV announces them
             return plan
         except Exception as exc:  # a planner's bug, whatever it is: see the class
             self.errors += 1

@@ -98,3 +98,36 @@ def test_a_co_hosted_actor_refuses_what_is_not_signed_for_the_run():
     assert b.got == Counter({("chat/a", f"a:{i}".encode()): 1 for i in range(N)})
     assert a.rejected["x"] == N and b.rejected["x"] == N
     assert hub.unauthenticated == 2 * N
+
+
+class Fragile(Chatter):
+    """A chatter that raises on every message it gets, and is never done."""
+
+    def on_message(self, key: str, payload: bytes, out) -> None:
+        super().on_message(key, payload, out)
+        raise RuntimeError("a bug")
+
+    @property
+    def done(self) -> bool:
+        return False
+
+
+def test_an_actor_that_raises_is_kept_alive_unless_a_dead_peer_is_better():
+    """By default the error is counted and the actor goes on; one that sets
+    ``stops_on_error`` (a UAV, whose peers wait for every step it owes them) stops its
+    bus at once, marked failed, so that its peers see it gone as after a kill."""
+    for stops in (False, True):
+        port = free_port()
+        f, s = Fragile("f", ["s"]), Shouter("s", ["f"])
+        f.stops_on_error = stops
+        fb = ZenohBus(f, f"fragile-{stops}", ZenohOptions([f"tcp/127.0.0.1:{port}"], []), startup_timeout_s=20)
+        sb = ZenohBus(s, f"fragile-{stops}", ZenohOptions([], [f"tcp/127.0.0.1:{port}"]), startup_timeout_s=20)
+        t = threading.Thread(target=fb.run, daemon=True)
+        t.start()
+        _run([sb])
+        t.join(10 if stops else 3)
+        assert fb.failed == stops and t.is_alive() != stops
+        assert f.rejected["error"] == (1 if stops else N)
+        fb.stop.set()
+        t.join(10)
+        assert not t.is_alive()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import re
@@ -45,10 +46,26 @@ class Boom(Planner):
         return rollout(ctx.pose, (self.scenario.uavs.max_turn_rad,), self.scenario)
 
 
-class NoTurn(Planner):
-    """Returns a plan with no finite turn."""
+class BreaksItsUav(Planner):
+    """Circles; at step 3 it breaks UAV 1's estimator (a stand-in for a bug there)."""
 
     def plan(self, ctx: PlanContext) -> Plan:
+        if ctx.step == 3 and ctx.uav == 1:
+            import setfleet.agents.estimator as E
+
+            def phi(*args, **kwargs):
+                raise RuntimeError("an estimator bug")
+
+            E.phi = phi
+        return rollout(ctx.pose, (self.scenario.uavs.max_turn_rad,), self.scenario)
+
+
+class NoTurn(Planner):
+    """Returns a plan with no finite turn, and at step 2 one that announces no finite position."""
+
+    def plan(self, ctx: PlanContext) -> Plan:
+        if ctx.step == 2:
+            return Plan((0.1,), ((float("inf"), 0.0),))
         return rollout(ctx.pose, (float("nan"),), self.scenario)
 '''
 
@@ -211,3 +228,19 @@ def test_over_zenoh_a_planner_that_raises_is_reported_and_the_run_ends(plugin_di
     assert "no progress" not in r.stderr
     assert "RuntimeError: boom at step 3" in (out / "logs" / "uav-1.log").read_text()
     assert held_at(out / "log.mcap", 3)
+
+
+@pytest.mark.slow
+def test_a_uav_that_raises_outside_its_planner_drops_out_and_the_fleet_goes_on(plugin_dir, tmp_path):
+    # It used to stay alive without publishing its step: every lockstep peer waited, and
+    # the run failed after the supervisor's 30 s. Now it stops, as after a kill.
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(plugin_dir), os.environ.get("PYTHONPATH", "")])}
+    out = tmp_path / "out"
+    r = subprocess.run([*SETFLEET, "run", "paper-static", "--planner", "my_circler:BreaksItsUav", "--steps", "8", "--out",
+                        str(out), "--quiet", "--no-rrd"], capture_output=True, text=True, timeout=240, env=env, cwd=tmp_path)
+    assert r.returncode == 1, r.stderr
+    assert "uav/1 raised and stopped, and the fleet went on without it" in r.stderr and "no progress" not in r.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["stopped_on_error"] == ["uav/1"] and s["exit_codes"]["uav/1"] == 1
+    assert s["containment"]["violations"] == 0 and all(p is not None for p in s["phi"])  # every step, without UAV 1
+    assert "RuntimeError: an estimator bug" in (out / "logs" / "uav-1.log").read_text()

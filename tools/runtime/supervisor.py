@@ -102,6 +102,7 @@ class ProcessesResult:
     stats: dict[str, dict] = field(default_factory=dict)
     repairs: dict[str, int] = field(default_factory=dict)  # GEOS results redone, by operation
     planner_errors: dict[str, dict] = field(default_factory=dict)  # UAV -> {count, first}: steps it held its heading
+    stopped_on_error: list[str] = field(default_factory=list)  # actors that raised and stopped (Actor.stops_on_error)
 
 
 def plan_processes(sc: Scenario, out: Path, run_id: str, args) -> tuple[list[Proc], ZenohOptions]:
@@ -480,4 +481,5 @@ def _collect(out: Path, procs: list[Proc], wall: float, startup: float | None) -
         stats=stats,
         planner_errors={name.split("-", 1)[1]: {"count": s["planner_errors"], "first": s.get("planner_first_error")}
                         for name, s in stats.items() if name.startswith("uav-") and s.get("planner_errors")},
+        stopped_on_error=sorted(s.get("name", name) for name, s in stats.items() if s.get("stopped_on_error")),
     )
