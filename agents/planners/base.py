@@ -77,10 +77,10 @@ class Guarded:
     finite number, would leave its UAV without a step to publish: in lockstep the world
     and every neighbour then wait for it, and the run stalls (a plugin that raised at
     step 3 held a fleet for the supervisor's 30 s without progress, and left no
-    summary). So the UAV holds its heading for that step
-    and goes on; its sets, and so the guarantee, do not depend on the planner. Every
-    failure is counted (``errors``, in the run's summary as ``planner_errors``), the
-    first is logged with its traceback and kept (``first``)."""
+    summary). So the UAV holds its heading for that step and goes on; its sets, and so
+    the guarantee, do not depend on the planner. Every failure is counted (``errors``,
+    in the run's summary as ``planner_errors``), the first is logged with its traceback
+    and kept (``first``)."""
 
     def __init__(self, planner: Planner):
         self.planner = planner
