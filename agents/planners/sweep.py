@@ -26,28 +26,9 @@ Static targets: passes, detours, then views
     by *views*, see Pursuit.
 
 Moving targets: a front
-    Zbar of moving targets grows back wherever its border meets cleared ground, at the
-    targets' speed (a little faster: our outer approximations add to it). Each UAV
-    flies a racetrack in its lane: two straights along the sweep direction, one near
-    each edge of the lane, joined by U-turns of a fixed number of steps whose lateral
-    offset makes the two footprints span the lane. The down straight comes down until
-    its last footprint reaches ``FRONT_BACK_M`` behind the front (the lowest Zbar in
-    the town), and so does the first footprint of the up straight; the up straight
-    climbs ``STRAIGHT_M`` past it. Every column of a lane is seen once a loop, over a
-    band deeper than a footprint, so the front moves forward by what a loop clears
-    minus what grows back meanwhile (flying along the front instead, the sketch of
-    issue 11, sees a footprint's depth per visit). Two things measured as essential:
-    neighbouring lanes loop in opposite senses, so that both fly over their common edge
-    at the same time and in the same direction (one sense for all: the front never
-    held), and every lane rides the same front, so that loops keep the same length and
-    stay in phase. A neighbour's estimate that does not come (a dropped link) would put
-    one loop a step out whenever the front jumps, and the fleet lost the front at 5 %
-    drops: each UAV announces its racetrack's next steps, and the views a late
-    neighbour took there are guessed at the front first; and on a graph limited by
-    range the lanes heard of only through others are left out of it (:meth:`_front`).
-    When a lane is clear its UAV pursues what is left elsewhere. A lane wider than two
-    footprints cannot be held this way (3 UAVs on 500 m), nor ground no straight sees;
-    the front then holds where it can.
+    Each UAV flies a racetrack in its lane, which keeps a front that only moves forward
+    where the fleet can hold it: :mod:`setfleet.agents.planners.racetrack` (the loops,
+    how they stay in step, and which loop is flown where).
 
 Moving targets, lanes too wide to hold: trackers
     Where the racetracks cannot span their lanes (``holds`` false: 3 UAVs on the paper's
@@ -89,8 +70,9 @@ import math
 
 import numpy as np
 
-from setfleet.agents.dynamics import Pose, step, turn_towards
+from setfleet.agents.dynamics import Pose, turn_towards
 from setfleet.agents.planners.base import Plan, PlanContext, Planner, rollout
+from setfleet.agents.planners.racetrack import LANE_OVERLAP_M, STALE_STEPS, Racetrack
 from setfleet.agents.planners.views import T0_S, VIEW_SPACING_M, Views
 from setfleet.agents.raster import Grid, FovRaster
 
@@ -99,19 +81,11 @@ GAP = 0.02  # passes may leave this fraction of a swath unseen between them
 LOOKAHEAD_M = 30.0  # pure pursuit on a pass
 DETOUR_MIN_M2 = 150.0  # a pass turns aside for a view of at least this much blind Zbar ...
 DETOUR_REACH_M = 60.0  # ... within this distance
-STALE_STEPS = 10  # neighbours last heard of longer ago are not in the team
-LANE_OVERLAP_M = 1.5  # a racetrack's footprints reach this far into the next lane
-FRONT_BACK_M = 12.0  # a straight's lowest sample sees this far behind the front
-STRAIGHT_M = 30.0  # the racetrack's up straights climb this far past their first sample
-TOP_MARGIN_M = 5.0  # at the far edge the racetrack rides this far past the last footprint
-TRACK_LOOKAHEAD_M = 20.0  # pure pursuit on a racetrack's straight
-HEADING_TOL = 0.3  # a U-turn starts once the heading is this close to the straight's
 TRACKERS = 2  # lanes too wide to hold: at most this many UAVs track (1 measured slightly worse)
-PLAN_AHEAD_STEPS = 3  # on the front, the steps of the racetrack a UAV announces (4 measured the same)
 TENTATIVE_TRACK_M2 = 5000.0  # ... tentative targets first while their set is this small (about a view's disk)
 
 
-class SweepPlanner(Planner):
+class SweepPlanner(Racetrack, Planner):
     def __init__(self, scenario, uav, model=None):
         super().__init__(scenario, uav, model)
         u = scenario.uavs
@@ -295,119 +269,6 @@ class SweepPlanner(Planner):
         near = np.hypot(ij[:, 0] * VIEW_SPACING_M - pose.x, ij[:, 1] * VIEW_SPACING_M - pose.y) <= DETOUR_REACH_M
         return ij[near]
 
-    # --- moving: the front ------------------------------------------------------------------
-    def _racetrack(self) -> None:
-        """Every lane's racetrack: two straights along v, joined by U-turns of ``turns``
-        steps of pi / turns each, whose lateral offset ``lat`` spans the lane.
-
-        Lanes alternate the sense of their loops (even lanes clockwise in the frame),
-        so that two neighbours fly over their common edge at the same time and in the
-        same direction: Zbar cannot slip from one lane into the other behind the front
-        (loops of one sense measured far worse: the front never held).
-        """
-        need = (self.lane[1] - self.lane[0]) - self.swath + 2 * LANE_OVERLAP_M
-        k = max(2, math.ceil(math.pi / self.max_turn - 1e-9)) if self.max_turn > 0 else 2
-        # A U-turn of k steps of pi / k moves the UAV step x cot(pi / 2k) across; the
-        # straights must stay within a swath of each other, or a strip between is never seen.
-        while self.step_m / math.tan(math.pi / (2 * k)) < need and self.step_m / math.tan(math.pi / (2 * (k + 1))) <= self.swath - 2 * LANE_OVERLAP_M:
-            k += 1
-        self.turns = k
-        self.lat = self.step_m / math.tan(math.pi / (2 * k))
-        self.sense = 1 if self.lane_index % 2 == 0 else -1
-        cu = 0.5 * (self.lane[0] + self.lane[1])
-        self.up_u, self.down_u = cu - self.sense * self.lat / 2, cu + self.sense * self.lat / 2
-        self.phase, self.phase_step = "up", 0
-
-    def _front(self, zbar: np.ndarray, ctx: PlanContext) -> float | None:
-        """The fleet's front: the lowest v of Zbar anywhere, None once this lane is
-        clear. Every lane rides the same front, so the loops of neighbouring lanes keep
-        the same length and stay in phase over their common edges (a front per lane, or
-        one per kind of straight, let them drift apart and measured worse). The lanes
-        are those of the team, the UAVs this one hears (:meth:`_team`): on a graph
-        limited by range, a lane heard of only through others holds Zbar that is hops
-        old here, regrown and without the jumps of its last loops, and the fleet's
-        minimum over it pulled every loop low and out of step; without it the fleet
-        flies as on the complete graph (docs/quality/README.md, *Lanes heard of only
-        through others*).
-
-        A neighbour whose estimates of the last steps have not come (a dropped link) has
-        taken views since that this UAV's Zbar does not show, and at the front they are
-        what matters: the lowest Zbar is most often the bottom of the tongue that the
-        down straights clear together, and the front jumps a loop's worth at the step
-        they do. A UAV that misses one of those views rides the old bottom a step longer,
-        ends its loop a step after its neighbours and stays out of step with them for
-        good. So the front is read from Zbar less the views each late neighbour took as
-        far as one can guess: where it announced it would be (the next steps of its
-        racetrack, :meth:`_ride_ahead`), and past them flying straight on. The guess
-        only steers (the estimator never sees it; the sets stay outer). With every link
-        up no neighbour is late, and the front is what it was (docs/quality/README.md,
-        *A late neighbour's view*).
-        """
-        if not (zbar & self.in_lane).any():
-            return None
-        heard = [n for n in ctx.neighbours if n.uav != self.uav and ctx.step - n.step <= STALE_STEPS]  # the team
-        lanes = {self.lane_index} | {self.lane_of[n.uav] for n in heard if n.uav in self.lane_of}
-        if len(lanes) < len(self.lane_of):  # lanes this UAV hears of only through others: left out
-            zbar = zbar & np.isin(self.cell_lane, sorted(lanes))
-        late = [n for n in heard if n.step < ctx.step]
-        if late:
-            guessed = zbar.copy()
-            for n in late:  # the order does not matter: each takes its views out
-                p = n.pose
-                for i in range(1, ctx.step - n.step + 1):
-                    if i < len(n.plan):  # where it said it would be
-                        x, y = n.plan[i]
-                        p = Pose(x, y, math.atan2(y - p.y, x - p.x))
-                    else:
-                        p = step(p, 0.0, self.speed, self.period, self.max_turn)
-                    w = self.fovs.visible(p.x, p.y, p.heading)
-                    if not w.empty:
-                        guessed[w.r0 : w.r1, w.c0 : w.c1] &= ~w.mask
-            if guessed.any():  # a guess that clears everything is no front
-                zbar = guessed
-        return float(self.cell_v[zbar].min())
-
-    def _ride(self, pose: Pose, front: float) -> float:
-        """One step of the racetrack: the down straights come down until their last
-        footprint reaches ``FRONT_BACK_M`` behind the front, and so, one step higher
-        (a U-turn climbs one step), does the first footprint of the up straights; the up
-        straights climb ``STRAIGHT_M`` past that first footprint."""
-        pu, pv = self.to_frame(pose.x, pose.y)
-        hu, hv = self._dir_to_frame(pose.heading)
-        low = min(front + self.half_along - FRONT_BACK_M, self.v_hi - self.half_along + TOP_MARGIN_M)
-        v_bottom, v_top = low - self.step_m, low + STRAIGHT_M
-        # The frame's turn to the right, in the world (the frame may be a reflection).
-        right = -self.sense * self.det
-        step_turn = math.pi / self.turns
-        if self.phase in ("top", "bottom"):
-            self.phase_step += 1
-            if self.phase_step < self.turns:
-                return right * step_turn
-            self.phase = "down" if self.phase == "top" else "up"
-        if self.phase == "up":
-            if pv >= v_top and hv > math.cos(HEADING_TOL):
-                self.phase, self.phase_step = "top", 0
-                return right * step_turn
-            return turn_towards(pose, *self.to_world(self.up_u, max(pv, v_bottom) + TRACK_LOOKAHEAD_M))
-        if pv <= v_bottom and hv < -math.cos(HEADING_TOL):
-            self.phase, self.phase_step = "bottom", 0
-            return right * step_turn
-        return turn_towards(pose, *self.to_world(self.down_u, min(pv, v_top) - TRACK_LOOKAHEAD_M))
-
-    def _ride_ahead(self, pose: Pose, turn: float, front: float) -> list[float]:
-        """The racetrack's turns after ``turn``, up to ``PLAN_AHEAD_STEPS`` in all, with
-        the front held where it is: the plan a UAV announces, from which a neighbour that
-        misses its next estimates guesses the views it took (:meth:`_front`). The
-        racetrack's own state is left as it was."""
-        saved = (self.phase, self.phase_step)
-        turns, p = [], step(pose, turn, self.speed, self.period, self.max_turn)
-        for _ in range(PLAN_AHEAD_STEPS - 1):
-            t = self._ride(p, front)
-            turns.append(t)
-            p = step(p, t, self.speed, self.period, self.max_turn)
-        self.phase, self.phase_step = saved
-        return turns
-
     def _dir_to_frame(self, heading: float) -> tuple[float, float]:
         return self.to_frame(math.cos(heading), math.sin(heading))
 
@@ -454,6 +315,7 @@ class SweepPlanner(Planner):
     def plan(self, ctx: PlanContext) -> Plan:
         zbar = self.grid.rasterise(ctx.sets.undetected) if not ctx.sets.undetected.is_empty else np.zeros((self.grid.rows, self.grid.cols), dtype=bool)
         turn = front = None
+        self.now = ctx.step
         self.tracking = None
         if self.moving and not self.holds:
             goal = self._track(ctx)
@@ -463,6 +325,7 @@ class SweepPlanner(Planner):
         if self.moving:
             front = self._front(zbar, ctx) if turn is None else None
             if front is not None:
+                self._note_front(ctx.step, front)
                 self.mode = "front"
                 turn = self._ride(ctx.pose, front)
         else:

@@ -18,7 +18,8 @@ from setfleet.agents.dynamics import Pose, step
 from setfleet.agents.estimator import SetEstimate
 from setfleet.agents.planners import make_planner
 from setfleet.agents.planners.base import Neighbour, PlanContext
-from setfleet.agents.planners.sweep import PLAN_AHEAD_STEPS, SweepPlanner
+from setfleet.agents.planners.racetrack import PLAN_AHEAD_STEPS
+from setfleet.agents.planners.sweep import SweepPlanner
 from setfleet.tools.runlog.audit import audit
 from setfleet.tools.runtime.inprocess import run_inprocess
 from setfleet.protocol.scenario import from_dict, load_scenario
@@ -153,6 +154,61 @@ def test_on_the_front_a_uav_announces_the_racetrack_it_will_fly():
         pose = step(pose, plan.turns[0], u.speed_mps, sc.period_s, u.max_turn_rad)
         flown.append((pose.x, pose.y))
     assert np.allclose(flown, first.positions)
+
+
+def test_the_tight_loop_where_a_footprint_covers_it_and_the_long_loop_elsewhere():
+    """The tight loop (no straight past the first footprint) is flown where a footprint's
+    depth covers its climb and what Zbar regrows over its two U-turns, and while every
+    neighbour's estimate comes in time; else the long loop."""
+    p = SweepPlanner(field(4, speed=4.0), 0)  # bare-square: 4 m/s x 12 s = 48 m of 52.8
+    assert p.turns == 5 and p.tight and p._tight_now()
+    assert not SweepPlanner(field(4, speed=5.0), 0).tight  # paper-moving-4: 60 m
+    assert SweepPlanner(field(6, speed=5.0), 0).tight  # narrower lanes: U-turns of 4 steps, 50 m
+    sc = field(4, speed=4.0)
+    p = SweepPlanner(sc, 0)
+    zbar = box(0.0, 200.0, 500.0, 500.0)
+    for k in (10, 11, 31, 32):  # UAV 3's estimate of step 11 comes late
+        heard = tuple(Neighbour(j, Pose(62.5 + 125 * j, 150.0, math.pi / 2), (), k - (k == 11 and j == 3)) for j in (1, 2, 3))
+        p.plan(PlanContext(0, k, Pose(p.up_u, 150.0, math.pi / 2), SetEstimate({}, zbar), heard, sc, SensorModel.from_scenario(sc)))
+        assert p._tight_now() == (k in (10, 32))  # the long loop for 20 steps after it
+
+
+def test_the_tight_loop_empties_the_bare_square_by_step_200(tmp_path):
+    """Issue 11's bare square (500 m, 4 UAVs from the bottom edge, 4 m/s targets, complete
+    graph): the tight loop empties Zbar on every UAV at step 192 (the long loop: 227),
+    and the guarantee holds."""
+    res = run_inprocess(field(4, speed=4.0, steps=205), tmp_path / "run")
+    rep = audit(res.log_path)
+    assert rep.ok and not rep.violations
+    empty = next((k for k, a in enumerate(rep.undetected_area) if a == 0.0), None)
+    assert empty is not None and empty <= 200, empty
+
+
+def test_at_the_far_edge_the_tight_loop_sees_past_it():
+    """At the far edge the tight loop's up straight climbs until the down straight's first
+    footprint, a step below where the top U-turn starts, reaches past the edge. Else the
+    top of the column that only the down straights see is never seen, and the loops
+    circle below it for good (bare-square at 4.2 m/s: the front stuck 34 m from the edge
+    from step 212 on). Two neighbouring lanes, a band of Zbar along the far edge that
+    regrows by 4 m a step, and what the two cameras clear taken out each step."""
+    sc = field(4, speed=4.0)
+    sensor = SensorModel.from_scenario(sc)
+    u = sc.uavs
+    ps = [SweepPlanner(sc, i) for i in (0, 1)]
+    assert all(p.tight for p in ps)
+    pair = box(0.0, 0.0, 250.0, 500.0)  # the two lanes
+    zbar = box(0.0, 470.0, 250.0, 500.0)
+    poses = [Pose(p.up_u, 403.6, math.pi / 2) for p in ps]
+    for k in range(30):
+        plans = [p.plan(PlanContext(i, k, poses[i], SetEstimate({}, zbar), (Neighbour(1 - i, poses[1 - i], (), k),), sc, sensor))
+                 for i, p in enumerate(ps)]
+        poses = [step(q, plan.turns[0], u.speed_mps, sc.period_s, u.max_turn_rad) for q, plan in zip(poses, plans)]
+        zbar = zbar.buffer(4.0).intersection(pair)
+        for q in poses:
+            zbar = zbar.difference(cleared(sensor.visible(q.x, q.y, u.altitude_m, q.heading), sc.free_space))
+        if zbar.area < 1.0:
+            break
+    assert zbar.area < 1.0, zbar.area
 
 
 def test_a_fleet_holds_its_front_through_dropped_links_and_on_a_limited_ring(tmp_path):
