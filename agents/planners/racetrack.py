@@ -38,8 +38,9 @@ The tight loop and the long loop
     steps, with ``TIGHT_SLACK_M`` to spare. With the bare square's U-turns of 5 steps it
     held up to 4.2 m/s and lost the front from 4.4 m/s, where the long loop still
     empties Zbar; paper-moving-4 (5 m/s) flies the long loop. It is flown only while it
-    pays, too (:meth:`_tight_now`): not for ``LATE_STEPS`` after a neighbour's estimate
-    came late, nor while the front stands still.
+    pays, too (:meth:`_tight_now`): not while the front stands still. Where many links
+    drop (30 % and more) it loses the front that the long loop holds, and no UAV can
+    tell that alone in time (:meth:`_tight_now`).
 """
 
 from __future__ import annotations
@@ -56,7 +57,6 @@ LANE_OVERLAP_M = 1.5  # a racetrack's footprints reach this far into the next la
 FRONT_BACK_M = 12.0  # a straight's lowest sample sees this far behind the front
 STRAIGHT_M = 30.0  # the long loop's up straights climb this far past their first sample (the tight loop's: 0)
 TIGHT_SLACK_M = 2.0  # the tight loop is flown where a footprint's depth covers its climb and regrowth with this to spare
-LATE_STEPS = 20  # ... and no neighbour's estimate came late within this many steps
 STUCK_STEPS = 40  # ... and the front's highest of the last this many steps beats that of the ones before
 TOP_MARGIN_M = 5.0  # at the far edge the racetrack rides this far past the last footprint
 TRACK_LOOKAHEAD_M = 20.0  # pure pursuit on a racetrack's straight
@@ -99,7 +99,6 @@ class Racetrack:
         # then cover the climb and what Zbar regrows meanwhile.
         vt = self.scenario.targets.max_speed_mps
         self.tight = vt * (2 * k + 2) * self.period <= 2 * self.half_along - 2 * self.step_m - TIGHT_SLACK_M
-        self.last_late: int | None = None  # the last step at which a neighbour's estimate was late
         self.fronts: dict[int, float] = {}  # step -> the front ridden then, over the last 2 STUCK_STEPS
         self.now = 0
 
@@ -136,7 +135,6 @@ class Racetrack:
             zbar = zbar & np.isin(self.cell_lane, sorted(lanes))
         late = [n for n in heard if n.step < ctx.step]
         if late:
-            self.last_late = ctx.step
             guessed = zbar.copy()
             for n in late:  # the order does not matter: each takes its views out
                 p = n.pose
@@ -188,14 +186,27 @@ class Racetrack:
         return turn_towards(pose, *self.to_world(self.down_u, min(pv, v_top) - TRACK_LOOKAHEAD_M))
 
     def _tight_now(self) -> bool:
-        """The tight loop, where it holds (``tight``), while every neighbour's estimate
-        comes in time, and while the front moves on. With links that drop, the loops of
-        two lanes fall out of step now and then, and the tight loop has no margin to win
-        the front back (bare-square with 40 % drops: never empty in 400 steps, where the
-        long loop empties it). A front pinned beside a building (town-m1) is held a
-        little lower by the tight loop than by the long one, whose straights see further
-        past it: time-mean Zbar over steps 100-300 3-7 % higher, seeds 1 and 3."""
-        if not self.tight or (self.last_late is not None and self.now - self.last_late <= LATE_STEPS):
+        """The tight loop where it holds (``tight``), and while the front moves on.
+
+        A front pinned beside a building (town-m1) is held a little lower by the tight
+        loop than by the long one, whose straights see further past it: time-mean Zbar
+        over steps 100-300 3-7 % higher on seeds 1 and 3. So the long loop is flown
+        while the front stands still.
+
+        Not on the links: the tight loop has less margin to win back a loop that a late
+        estimate put a step out. On bare-square (seeds 1-2) it empties Zbar at step
+        192-193 (once 226) with 1 to 20 % of the links dropped, where the long loop takes
+        228, but never with 30 or 40 %, where the long loop takes 228-229 and 247-366.
+        Yet a UAV must not choose its loop from the estimates it missed: its neighbours
+        missed others, and a lane that changes loops alone falls out of step with its
+        neighbours for good. Measured: the long loop for 20 steps after each late
+        estimate, with 5 and 10 % drops, 290-363 or never; from the first late estimate
+        on, 290-293, and never with 1 %; every UAV deciding at step 60 from the share of
+        late estimates, with 40 % drops, never (the switch itself lost the front); the
+        long loop until step 60, then the tight one where the links held: 218 without
+        drops, which gives back most of the gain.
+        """
+        if not self.tight:
             return False
         recent = [f for k, f in self.fronts.items() if k > self.now - STUCK_STEPS]
         before = [f for k, f in self.fronts.items() if k <= self.now - STUCK_STEPS]

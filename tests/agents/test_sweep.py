@@ -158,19 +158,19 @@ def test_on_the_front_a_uav_announces_the_racetrack_it_will_fly():
 
 def test_the_tight_loop_where_a_footprint_covers_it_and_the_long_loop_elsewhere():
     """The tight loop (no straight past the first footprint) is flown where a footprint's
-    depth covers its climb and what Zbar regrows over its two U-turns, and while every
-    neighbour's estimate comes in time; else the long loop."""
+    depth covers its climb and what Zbar regrows over its two U-turns, and while the
+    front moves on; else the long loop."""
     p = SweepPlanner(field(4, speed=4.0), 0)  # bare-square: 4 m/s x 12 s = 48 m of 52.8
     assert p.turns == 5 and p.tight and p._tight_now()
     assert not SweepPlanner(field(4, speed=5.0), 0).tight  # paper-moving-4: 60 m
     assert SweepPlanner(field(6, speed=5.0), 0).tight  # narrower lanes: U-turns of 4 steps, 50 m
     sc = field(4, speed=4.0)
-    p = SweepPlanner(sc, 0)
-    zbar = box(0.0, 200.0, 500.0, 500.0)
-    for k in (10, 11, 31, 32):  # UAV 3's estimate of step 11 comes late
-        heard = tuple(Neighbour(j, Pose(62.5 + 125 * j, 150.0, math.pi / 2), (), k - (k == 11 and j == 3)) for j in (1, 2, 3))
-        p.plan(PlanContext(0, k, Pose(p.up_u, 150.0, math.pi / 2), SetEstimate({}, zbar), heard, sc, SensorModel.from_scenario(sc)))
-        assert p._tight_now() == (k in (10, 32))  # the long loop for 20 steps after it
+    for rate, tight_after in ((0.0, False), (2.0, True)):  # a front that stands still, one that climbs 2 m a step
+        p = SweepPlanner(sc, 0)
+        for k in range(90):
+            p.plan(ctx(sc, 0, Pose(p.up_u, 150.0, math.pi / 2), box(0.0, 200.0 + rate * k, 500.0, 500.0), k))
+            assert p.mode == "front"
+            assert p._tight_now() == (k < 40 or tight_after), k
 
 
 def test_the_tight_loop_empties_the_bare_square_by_step_200(tmp_path):
