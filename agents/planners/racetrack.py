@@ -39,8 +39,8 @@ The tight loop and the long loop
     held up to 4.2 m/s and lost the front from 4.4 m/s, where the long loop still
     empties Zbar; paper-moving-4 (5 m/s) flies the long loop. It is flown only while it
     pays, too (:meth:`_tight_now`): not while the front stands still. Where many links
-    drop (30 % and more) it loses the front that the long loop holds, and no UAV can
-    tell that alone in time (:meth:`_tight_now`).
+    drop (40 %) it loses the front that the long loop holds more often than not, and no
+    UAV can tell that alone in time (:meth:`_tight_now`).
 """
 
 from __future__ import annotations
@@ -61,7 +61,7 @@ STUCK_STEPS = 40  # ... and the front's highest of the last this many steps beat
 TOP_MARGIN_M = 5.0  # at the far edge the racetrack rides this far past the last footprint
 TRACK_LOOKAHEAD_M = 20.0  # pure pursuit on a racetrack's straight
 HEADING_TOL = 0.3  # a U-turn starts once the heading is this close to the straight's
-PLAN_AHEAD_STEPS = 3  # on the front, the steps of the racetrack a UAV announces (4 measured the same)
+PLAN_AHEAD_STEPS = 5  # on the front, the steps of the racetrack a UAV announces (3 lost the tight loop at 30 % drops; 6-10 the same as 5)
 
 
 class Racetrack:
@@ -194,12 +194,12 @@ class Racetrack:
         while the front stands still.
 
         Not on the links: the tight loop has less margin to win back a loop that a late
-        estimate put a step out. On bare-square (seeds 1-2) it empties Zbar at step
-        192-193 (once 226) with 1 to 20 % of the links dropped, where the long loop takes
-        228, but never with 30 or 40 %, where the long loop takes 228-229 and 247-366.
-        Yet a UAV must not choose its loop from the estimates it missed: its neighbours
-        missed others, and a lane that changes loops alone falls out of step with its
-        neighbours for good. Measured: the long loop for 20 steps after each late
+        estimate put a step out. On bare-square it empties Zbar at step 192-212 with 1 to
+        30 % of the links dropped (seeds 1-3, ``PLAN_AHEAD_STEPS`` 5), where the long loop
+        takes 228-229; with 40 % the long loop holds more (Phi over steps 100-300 lower on
+        6 of seeds 1-8). Yet a UAV must not choose its loop from the estimates it
+        missed: its neighbours missed others, and a lane that changes loops alone falls
+        out of step with its neighbours for good. Measured: the long loop for 20 steps after each late
         estimate, with 5 and 10 % drops, 290-363 or never; from the first late estimate
         on, 290-293, and never with 1 %; every UAV deciding at step 60 from the share of
         late estimates, with 40 % drops, never (the switch itself lost the front); the
