@@ -98,9 +98,9 @@ class Racetrack:
         # steps; a column is seen once a loop, through one footprint's depth, which must
         # then cover the climb and what Zbar regrows meanwhile.
         vt = self.scenario.targets.max_speed_mps
-        self.tight = vt * (2 * k + 2) * self.period <= 2 * self.half_along - 2 * self.step_m - TIGHT_SLACK_M
+        self.tight = vt > 0 and vt * (2 * k + 2) * self.period <= 2 * self.half_along - 2 * self.step_m - TIGHT_SLACK_M
         self.fronts: dict[int, float] = {}  # step -> the front ridden then, over the last 2 STUCK_STEPS
-        self.now = 0
+        self.front_moves = True  # the front rose over the last STUCK_STEPS (:meth:`_note_front`)
 
     def _front(self, zbar: np.ndarray, ctx: PlanContext) -> float | None:
         """The fleet's front: the lowest v of Zbar anywhere, None once this lane is
@@ -206,11 +206,7 @@ class Racetrack:
         long loop until step 60, then the tight one where the links held: 218 without
         drops, which gives back most of the gain.
         """
-        if not self.tight:
-            return False
-        recent = [f for k, f in self.fronts.items() if k > self.now - STUCK_STEPS]
-        before = [f for k, f in self.fronts.items() if k <= self.now - STUCK_STEPS]
-        return not (recent and before) or max(recent) > max(before) + self.grid.cell  # more than a cell: it moved
+        return self.tight and self.front_moves
 
     def _ride_ahead(self, pose: Pose, turn: float, front: float) -> list[float]:
         """The racetrack's turns after ``turn``, up to ``PLAN_AHEAD_STEPS`` in all, with
@@ -226,10 +222,15 @@ class Racetrack:
         self.phase, self.phase_step = saved
         return turns
 
-    def _note_front(self, step_: int, front: float) -> None:
-        """The front ridden at ``step_``, for :meth:`_tight_now`."""
+    def _note_front(self, step_: int, front: float | None) -> None:
+        """The front ridden at ``step_`` (None: none), and whether the front moves, for
+        :meth:`_tight_now`: once a step, not at each of the racetrack's steps ahead."""
         self.fronts = {k: f for k, f in self.fronts.items() if k > step_ - 2 * STUCK_STEPS}
-        self.fronts[step_] = front
+        if front is not None:
+            self.fronts[step_] = front
+        recent = [f for k, f in self.fronts.items() if k > step_ - STUCK_STEPS]
+        before = [f for k, f in self.fronts.items() if k <= step_ - STUCK_STEPS]
+        self.front_moves = not (recent and before) or max(recent) > max(before) + self.grid.cell  # more than a cell
 
     def _dir_to_frame(self, heading: float) -> tuple[float, float]:
         return self.to_frame(math.cos(heading), math.sin(heading))

@@ -315,7 +315,6 @@ class SweepPlanner(Racetrack, Planner):
     def plan(self, ctx: PlanContext) -> Plan:
         zbar = self.grid.rasterise(ctx.sets.undetected) if not ctx.sets.undetected.is_empty else np.zeros((self.grid.rows, self.grid.cols), dtype=bool)
         turn = front = None
-        self.now = ctx.step
         self.tracking = None
         if self.moving and not self.holds:
             goal = self._track(ctx)
@@ -324,8 +323,8 @@ class SweepPlanner(Racetrack, Planner):
                 turn = turn_towards(ctx.pose, *goal)
         if self.moving:
             front = self._front(zbar, ctx) if turn is None else None
+            self._note_front(ctx.step, front)
             if front is not None:
-                self._note_front(ctx.step, front)
                 self.mode = "front"
                 turn = self._ride(ctx.pose, front)
         else:
