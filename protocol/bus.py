@@ -34,9 +34,10 @@ class Actor(ABC):
         self.rejected: Counter[str] = Counter()  # reason -> count
         self.published = 0
         # An actor that raises on a message is counted (``rejected["error"]``) and kept
-        # alive; one that sets this is stopped instead, when it has its process to itself,
-        # so that its peers go on without it as after a kill (a UAV that raises mid-step
-        # never publishes that step, and a live UAV that never publishes stalls them all).
+        # alive; one that sets this is stopped instead, so that its peers go on without
+        # it as after a kill (a UAV that raises mid-step never publishes that step, and a
+        # live UAV that never publishes stalls them all). Alone in its process, the
+        # process stops; hosted with others, it withdraws its token and the others go on.
         self.stops_on_error = False
         # Wall-clock seconds since the epoch, set by a real transport. Lockstep logic
         # never reads it; realtime mode (deadlines instead of barriers) does.

@@ -96,7 +96,7 @@ def main(prog: str, make_actor: Callable[[Scenario, argparse.Namespace], Actor |
                     # A process's own counts go with its first actor, once.
                     "unauthenticated": bus.unauthenticated if actor is actors[0] else 0,
                     "done": actor.done,
-                    "stopped_on_error": bus.failed,
+                    "stopped_on_error": actor.name in bus.failed_actors,
                     "wall_s": time.monotonic() - t0,
                     "startup_s": (bus.started_at - t0) if bus.started_at else None,
                     "max_rss_mb": peak_rss_mb(),

@@ -121,6 +121,7 @@ class _Seat:
         self.required = set(actor.required_peers()) | set(extra_required)
         self.awaited = self.required - set(actor.doomed_peers())
         self.started = False
+        self.failed = False  # stopped on its own error (Actor.stops_on_error), its token withdrawn
         self.held: list = []
 
 
@@ -160,6 +161,8 @@ class ZenohBus:
         self.started_at: float | None = None
         self.closed_cleanly = True
         self.failed = False  # an actor stopped on its own error (Actor.stops_on_error)
+        self.failed_actors: set[str] = set()  # ... which ones (several actors: the others go on)
+        self._tokens: dict[int, object] = {}  # seat -> its liveliness token, while declared
         # Several actors: each one's subscriptions, and which of them take a key (cached).
         self._local = [tuple(a.subscriptions()) for a in self.actors] if len(self.actors) > 1 else None
         self._takers: dict[str, list[int]] = {}
@@ -223,10 +226,12 @@ class ZenohBus:
                          for p in a.subscriptions()]
             live_sub = session.liveliness().declare_subscriber(f"{prefix}/alive/**", self._on_liveliness, history=True)
             # The tokens come after the subscribers: whoever sees one can already reach us.
-            tokens = [session.liveliness().declare_token(keys.full(self.run_id, keys.alive(a.name))) for a in self.actors]
+            self._tokens = {i: session.liveliness().declare_token(keys.full(self.run_id, keys.alive(a.name)))
+                            for i, a in enumerate(self.actors)}
             self._loop()
         finally:
             self.session = None
+            tokens, self._tokens = list(self._tokens.values()), {}
 
             def teardown() -> None:
                 for d in tokens + ([live_sub] if live_sub is not None else []) + subs:
@@ -263,7 +268,7 @@ class ZenohBus:
             for st in seats:
                 if not st.started and (st.awaited <= self.seen or time.monotonic() > deadline):
                     self._start(st)
-            if all(st.started and st.actor.done for st in seats):
+            if all(st.started and (st.actor.done or st.failed) for st in seats):
                 time.sleep(LINGER_S)
                 return
             try:
@@ -271,7 +276,7 @@ class ZenohBus:
             except queue.Empty:
                 item = None
             for st in seats:
-                if st.started:
+                if st.started and not st.failed:
                     st.actor.on_tick(time.time(), st.out)
             if item is None:
                 continue
@@ -293,7 +298,7 @@ class ZenohBus:
                     self.alive.discard(name)
                     dropped = dropped or (resume_by is not None and name == "world")
                 for st in seats:
-                    if st.started:
+                    if st.started and not st.failed:
                         st.actor.on_peer(name, item[2], st.out)
                 continue
             st = seats[item[4]]
@@ -330,6 +335,8 @@ class ZenohBus:
     def _dispatch(self, st: _Seat, item) -> None:
         _, full, payload, att, _ = item
         actor = st.actor
+        if st.failed:
+            return
         rest = keys.relative(self.run_id, full)
         if rest is None:
             return
@@ -343,8 +350,24 @@ class ZenohBus:
         except Exception:  # an actor bug must not take the process down mid-run ...
             log.exception("%s failed on a message on %s", actor.name, rest)
             actor.rejected["error"] += 1
-            if actor.stops_on_error and len(self.actors) == 1:  # ... unless a dead peer is better (Actor)
+            if actor.stops_on_error:  # ... unless a dead peer is better (Actor)
                 log.error("%s stops: its peers go on without it", actor.name)
                 self.failed = True
-                self.stop.set()
-                self.hurry.set()
+                self.failed_actors.add(actor.name)
+                if len(self.actors) == 1:
+                    self.stop.set()
+                    self.hurry.set()
+                else:
+                    self._withdraw(st)
+
+    def _withdraw(self, st: _Seat) -> None:
+        """A co-hosted actor that stopped on its own error leaves as if its process had
+        been killed: its token goes, so that its peers, here and elsewhere, see it gone
+        and go on without it, and it gets nothing more. The process goes on with the
+        others (before, it stayed alive without publishing, and its lockstep peers
+        waited until the supervisor's stall timeout ended the run)."""
+        st.failed = True
+        st.held = []
+        token = self._tokens.pop(self.actors.index(st.actor), None)
+        if token is not None:
+            token.undeclare()

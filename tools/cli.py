@@ -48,6 +48,20 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
                    help="with --hosts: start a router that dies again up to N times (default 3)")
 
 
+def _log_of(logs: Path, name: str) -> Path:
+    """The log of the process that ran actor ``name``: its own, or that of the UAVs it
+    shared a process with (``--uavs-per-process``: ``uavs-<first>-<last>.log``)."""
+    own = logs / f"{name.replace('/', '-')}.log"
+    if own.exists() or not name.startswith("uav/"):
+        return own
+    uav = int(name.split("/")[1])
+    for f in sorted(logs.glob("uavs-*-*.log")):
+        first, last = f.stem.split("-")[1:3]
+        if int(first) <= uav <= int(last):
+            return f
+    return own
+
+
 def cmd_run(args) -> int:
     from setfleet.tools import api
     from setfleet.tools.runlog import summary as S
@@ -89,12 +103,12 @@ def cmd_run(args) -> int:
         print(f"replay: setfleet replay {out / 'log.mcap'} --spawn" + ("" if args.no_rrd else f"   (or open {rrd} in the Rerun viewer)"))
     failed = res.summary.get("planner_errors") or {}
     for uav, e in sorted(failed.items(), key=lambda t: int(t[0])):
-        log = out / "logs" / f"uav-{uav}.log"
+        log = _log_of(out / "logs", f"uav/{uav}")
         print(f"setfleet run: uav {uav}'s planner failed at {e['count']} step{'s' * (e['count'] != 1)} (first, {e['first']}); "
               f"it held its heading there (traceback in {log if log.exists() else 'the log above'})", file=sys.stderr)
     for name in res.summary.get("stopped_on_error") or []:
         print(f"setfleet run: {name} raised and stopped, and the fleet went on without it (see "
-              f"{out / 'logs' / (name.replace('/', '-') + '.log')})", file=sys.stderr)
+              f"{_log_of(out / 'logs', name)})", file=sys.stderr)
     return 0 if res.ok and not failed and not res.summary.get("stopped_on_error") else 1
 
 

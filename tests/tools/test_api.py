@@ -47,13 +47,16 @@ class Boom(Planner):
 
 
 class BreaksItsUav(Planner):
-    """Circles; at step 3 it breaks UAV 1's estimator (a stand-in for a bug there)."""
+    """Circles; at step 3 it breaks UAV 1's estimator (a stand-in for a bug there): the
+    next Phi, UAV 1's own (one thread serves the UAVs of a process in turn), raises."""
 
     def plan(self, ctx: PlanContext) -> Plan:
         if ctx.step == 3 and ctx.uav == 1:
             import setfleet.agents.estimator as E
+            real = E.phi
 
             def phi(*args, **kwargs):
+                E.phi = real
                 raise RuntimeError("an estimator bug")
 
             E.phi = phi
@@ -244,3 +247,24 @@ def test_a_uav_that_raises_outside_its_planner_drops_out_and_the_fleet_goes_on(p
     assert s["stopped_on_error"] == ["uav/1"] and s["exit_codes"]["uav/1"] == 1
     assert s["containment"]["violations"] == 0 and all(p is not None for p in s["phi"])  # every step, without UAV 1
     assert "RuntimeError: an estimator bug" in (out / "logs" / "uav-1.log").read_text()
+
+
+@pytest.mark.slow
+def test_a_uav_that_raises_in_a_shared_process_drops_out_and_the_others_go_on(plugin_dir, tmp_path):
+    # The three UAVs in one process: UAV 1 used to stay in it alive and silent, and the run
+    # failed after the supervisor's 30 s without progress. Now it withdraws as if killed.
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(plugin_dir), os.environ.get("PYTHONPATH", "")])}
+    out = tmp_path / "out"
+    r = subprocess.run([*SETFLEET, "run", "paper-static", "--planner", "my_circler:BreaksItsUav", "--steps", "8", "--out",
+                        str(out), "--quiet", "--no-rrd", "--uavs-per-process", "3"],
+                       capture_output=True, text=True, timeout=240, env=env, cwd=tmp_path)
+    assert r.returncode == 1, r.stderr
+    assert f"uav/1 raised and stopped, and the fleet went on without it (see {out / 'logs' / 'uavs-0-2.log'})" in r.stderr
+    assert "no progress" not in r.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["stopped_on_error"] == ["uav/1"] and s["exit_codes"]["uavs/0-2"] == 1
+    assert s["containment"]["violations"] == 0 and all(p is not None for p in s["phi"])
+    fused = {(m.rest, json.loads(m.data)["step"]) for m in iter_messages(out / "log.mcap") if m.kind == "fused"}
+    assert {k for r, k in fused if r == "uav/1/fused"} == {0, 1, 2}  # it raised in step 3, before publishing it
+    assert all((f"uav/{i}/fused", k) in fused for i in (0, 2) for k in range(8))  # the others flew every step
+    assert "RuntimeError: an estimator bug" in (out / "logs" / "uavs-0-2.log").read_text()
