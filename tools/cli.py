@@ -109,7 +109,11 @@ def cmd_run(args) -> int:
     for name in res.summary.get("stopped_on_error") or []:
         print(f"setfleet run: {name} raised and stopped, and the fleet went on without it (see "
               f"{_log_of(out / 'logs', name)})", file=sys.stderr)
-    return 0 if res.ok and not failed and not res.summary.get("stopped_on_error") else 1
+    for name, rc in sorted((res.summary.get("died") or {}).items()):
+        how = f"was killed by signal {-rc}" if rc < 0 else f"exited with status {rc}"
+        print(f"setfleet run: {name} {how} before the end, not by the scenario's faults, and the fleet went on "
+              f"without it (see {_log_of(out / 'logs', name)})", file=sys.stderr)
+    return 0 if res.ok and not failed and not res.summary.get("stopped_on_error") and not res.summary.get("died") else 1
 
 
 def cmd_check(args) -> int:

@@ -174,6 +174,32 @@ def test_sigint_to_the_supervisor_leaves_a_finished_log(tmp_path):
             os.kill(pid, 0)
 
 
+def test_a_uav_killed_from_outside_is_reported_and_the_run_exits_1(tmp_path):
+    # The fleet survives it as a fault of the scenario, but no fault of the scenario did
+    # it: the run used to end with status 0 and nothing said.
+    out = tmp_path / "run"
+    port, run_id = free_port(), f"outside-{os.getpid()}"
+    p = subprocess.Popen(SETFLEET + ["run", "paper-moving", "--planner", "lawnmower", "--steps", "80", "--out", str(out),
+                                     "--quiet", "--no-rrd", "--listen", f"tcp/127.0.0.1:{port}", "--run-id", run_id],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        with watch_fleet(port, run_id) as fleet:
+            fleet.wait_step(5, p)
+        os.kill(json.loads((out / "pids.json").read_text())["uav/1"], signal.SIGKILL)
+        _, err = p.communicate(timeout=180)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.communicate()
+    assert p.returncode == 1, err
+    assert "uav/1 was killed by signal 9 before the end, not by the scenario's faults" in err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["died"] == {"uav/1": -signal.SIGKILL} and s["stopped_on_error"] == []
+    assert s["containment"]["violations"] == 0 and all(phi is not None for phi in s["phi"])
+    fused = contents(out / "log.mcap")
+    assert ("uav/0/fused", 79) in fused and ("uav/2/fused", 79) in fused
+
+
 def test_a_run_started_with_sigint_ignored_still_stops_on_it(tmp_path):
     # A parent that ignores SIGINT (a background job, a test runner's worker) hands that
     # on, and Python then installs no handler of its own: the supervisor sets one.
