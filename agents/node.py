@@ -32,25 +32,23 @@ from setfleet.protocol.scenario import Scenario
 
 log = logging.getLogger(__name__)
 
-# A Zbar or Z_j with more vertices than this, counted without the buildings' holes (as
-# sent), is outer-simplified by SIMPLIFY_TOL_M (agents/simplify.py; below the cap, sets
-# are exact; the holes go back exact after). Every set is decoded, fused and encoded by
-# every neighbour each step, so the caps set the cost: on paper-moving, 256 against 1500
-# halves the CPU and the log for 0.7 % more mean Phi;
-# a Z_j (a blob around one target) needs fewer: 128 cuts 15 % of the CPU of 24 UAVs on
-# a ring for 0.1 % more Phi on paper-moving. With static targets sets only shrink, and
-# their vertices grow only with what the cameras cut out: there the larger cap keeps
-# Zbar from ever growing in a 100-step run.
+# A Zbar or Z_j with more vertices than this, counted without the buildings' holes (as sent), is
+# outer-simplified by SIMPLIFY_TOL_M (agents/simplify.py; below the cap, sets are exact; the holes go
+# back exact after). Every set is decoded, fused and encoded by every neighbour each step, so the caps
+# set the cost: on paper-moving, 256 against 1500 halves the CPU and the log for 0.7 % more mean Phi;
+# a Z_j (a blob around one target) needs fewer: 128 cuts 15 % of the CPU of 24 UAVs on a ring for 0.1 %
+# more Phi on paper-moving. With static targets sets only shrink, and their vertices grow only with
+# what the cameras cut out: there the larger cap keeps Zbar from ever growing in a 100-step run.
 MAX_SET_VERTICES = 256
 MAX_TARGET_VERTICES = 128
 MAX_SET_VERTICES_STATIC = 1500
 SIMPLIFY_TOL_M = 0.25
 LAYER_VERTEX_SCALE = 0.75  # C_0 .. C_{q-1} of moving sets: 10 % of a q = 3 log; half lost clearing (README)
 WORLD_GONE_S = 3.0  # realtime: the world's token gone this long, the run is over for this UAV
-# Lockstep: a peer whose token goes without the scenario taking it off (a router restarted,
-# a link stalled past its lease) is waited for this long, and what it sent meanwhile is
-# recovered by the bus: lockstep loses nothing. It is the world's AWAY_S, plus time for
-# the world's own verdict to arrive first.
+# Lockstep: a peer whose token goes without the scenario taking it off (a router restarted, a link
+# stalled past its lease) is waited for this long, and what it sent meanwhile is recovered by the bus:
+# lockstep loses nothing. The world's AWAY_S, plus time for its own verdict to arrive first. Not
+# for a peer that said it left for good (on_left).
 AWAY_S = 20.0
 CATCH_UP_S = 0.05  # left behind: the UAV rejoins from the newest step heard this long after the first
 
@@ -75,11 +73,9 @@ class UavActor(Actor):
         self.neighbours = self.model.neighbours
         self.live = set(self.neighbours)  # alive, by liveliness
         self.waiting_for: set[int] = set()  # neighbours served at this step
-        x, y, h = scenario.uavs.start[uav]
-        self.pose = Pose(x, y, h)
-        sensor = scenario.sensor
-        self.max_misses = sensor.max_misses
-        self.false_alarms = sensor.false_alarm_rate > 0
+        self.pose = Pose(*scenario.uavs.start[uav])
+        self.max_misses = scenario.sensor.max_misses
+        self.false_alarms = scenario.sensor.false_alarm_rate > 0
         self.sets = E.initial(self.free, self.max_misses, self.false_alarms)  # predicted k|k-1
         # With moving targets, a tentative target whose set has outgrown a footprint goes
         # back into Zbar when that costs Phi less than the set, and one that one pass can
@@ -126,8 +122,7 @@ class UavActor(Actor):
         self.back_at = -1
         self.paused = False
         self.held: list[tuple[str, bytes]] = []
-        # Seconds spent per phase, one entry a step: measurement only (the bench reads
-        # them from the process's stats file); no decision depends on them.
+        # Seconds per phase, one entry a step: measurement only (the bench reads them); no decision depends on them.
         self.timings: dict[str, list[float]] = defaultdict(list)
         self._waiting_since: float | None = None
 
@@ -223,6 +218,11 @@ class UavActor(Actor):
         held, self.held = self.held, []
         for key, payload in held:
             self.on_message(key, payload, out)
+
+    def on_left(self, name: str, out: Outbox) -> None:
+        if name.startswith("uav/"):
+            self.live.discard(int(name.split("/")[1]))  # so that on_peer does not wait for it
+        self.on_peer(name, False, out)
 
     def on_peer(self, name: str, alive: bool, out: Outbox) -> None:
         if name == "world":

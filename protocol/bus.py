@@ -67,6 +67,12 @@ class Actor(ABC):
     def on_peer(self, name: str, alive: bool, out: Outbox) -> None:
         """A process's liveliness changed."""
 
+    def on_left(self, name: str, out: Outbox) -> None:
+        """A peer left for good: it stopped on its own error and said so (``keys.gone``),
+        and its token is gone. Not a link that may come back: nothing to wait for. By
+        default, as a peer whose token went."""
+        self.on_peer(name, False, out)
+
     def on_tick(self, now_s: float, out: Outbox) -> None:
         """Wall-clock time passes (real transports only; never in lockstep logic)."""
 

@@ -37,6 +37,12 @@ def alive(name: str) -> str:
     return f"alive/{name}"
 
 
+def gone(name: str) -> str:
+    """Liveliness token of an actor that stopped on its own error and left for good
+    (``gone/uav/3``): its peers drop it at once, once its ``alive`` token is gone too."""
+    return f"gone/{name}"
+
+
 def check_run_id(run_id: str) -> str:
     if not _RUN_ID.match(run_id):
         raise ValueError(f"run id {run_id!r}: use 1 to 64 of A-Z a-z 0-9 _ . -")

@@ -121,7 +121,7 @@ class _Seat:
         self.required = set(actor.required_peers()) | set(extra_required)
         self.awaited = self.required - set(actor.doomed_peers())
         self.started = False
-        self.failed = False  # stopped on its own error (Actor.stops_on_error), its token withdrawn
+        self.failed = False  # stopped on its own error (Actor.stops_on_error): it gets nothing more
         self.held: list = []
 
 
@@ -163,6 +163,9 @@ class ZenohBus:
         self.failed = False  # an actor stopped on its own error (Actor.stops_on_error)
         self.failed_actors: set[str] = set()  # ... which ones (several actors: the others go on)
         self._tokens: dict[int, object] = {}  # seat -> its liveliness token, while declared
+        self._gone_tokens: list = []  # those of the failed actors (keys.gone), to the end
+        self.left: set[str] = set()  # peers that said they left for good (keys.gone)
+        self.left_told: set[str] = set()  # ... and whose tokens went too: the actors were told
         # Several actors: each one's subscriptions, and which of them take a key (cached).
         self._local = [tuple(a.subscriptions()) for a in self.actors] if len(self.actors) > 1 else None
         self._takers: dict[str, list[int]] = {}
@@ -174,6 +177,10 @@ class ZenohBus:
 
     def _on_liveliness(self, sample: zenoh.Sample) -> None:
         self.inbox.put(("peer", str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT, None, None))
+
+    def _on_gone(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            self.inbox.put(("gone", str(sample.key_expr), True, None, None))
 
     # --- the outbox -------------------------------------------------------------------
     def put(self, rest: str, payload: bytes) -> None:
@@ -215,7 +222,7 @@ class ZenohBus:
         prefix = keys.prefix(self.run_id)
         session = zenoh.open(session_config(self.opts))
         self.session = session
-        subs, live_sub, tokens = [], None, []
+        subs, live_sub, gone_sub, tokens = [], None, None, []
         # One actor: whatever the session's peers send, its own too (as ever). Several: the
         # local ones come straight from put().
         origin = zenoh.Locality.ANY if self._local is None else zenoh.Locality.REMOTE
@@ -225,16 +232,19 @@ class ZenohBus:
                                                           recovery=zext.RecoveryConfig(heartbeat=True), allowed_origin=origin)
                          for p in a.subscriptions()]
             live_sub = session.liveliness().declare_subscriber(f"{prefix}/alive/**", self._on_liveliness, history=True)
+            gone_sub = session.liveliness().declare_subscriber(f"{prefix}/gone/**", self._on_gone, history=True)
             # The tokens come after the subscribers: whoever sees one can already reach us.
             self._tokens = {i: session.liveliness().declare_token(keys.full(self.run_id, keys.alive(a.name)))
                             for i, a in enumerate(self.actors)}
             self._loop()
         finally:
             self.session = None
-            tokens, self._tokens = list(self._tokens.values()), {}
+            tokens, self._tokens = list(self._tokens.values()) + self._gone_tokens, {}
+            self._gone_tokens = []
+            listeners = [d for d in (live_sub, gone_sub) if d is not None]
 
             def teardown() -> None:
-                for d in tokens + ([live_sub] if live_sub is not None else []) + subs:
+                for d in tokens + listeners + subs:
                     d.undeclare()
                 session.close()
 
@@ -297,9 +307,21 @@ class ZenohBus:
                 else:
                     self.alive.discard(name)
                     dropped = dropped or (resume_by is not None and name == "world")
+                    if name in self.left:
+                        self._tell_left(seats, name)
+                        continue
                 for st in seats:
                     if st.started and not st.failed:
                         st.actor.on_peer(name, item[2], st.out)
+                continue
+            if item[0] == "gone":
+                name = keys.relative(self.run_id, item[1])
+                if name is None or not name.startswith("gone/"):
+                    continue
+                name = name[len("gone/"):]
+                self.left.add(name)
+                if name in self.seen and name not in self.alive:
+                    self._tell_left(seats, name)
                 continue
             st = seats[item[4]]
             if st.started:
@@ -354,11 +376,31 @@ class ZenohBus:
                 log.error("%s stops: its peers go on without it", actor.name)
                 self.failed = True
                 self.failed_actors.add(actor.name)
+                st.failed, st.held = True, []  # nothing more for it (what a start held included)
+                self._say_gone(actor)
                 if len(self.actors) == 1:
                     self.stop.set()
                     self.hurry.set()
                 else:
                     self._withdraw(st)
+
+    def _tell_left(self, seats: list[_Seat], name: str) -> None:
+        """A peer said it left for good, and its token is gone: the only two things that
+        make it so. Either alone is not enough: a token goes with a link that may come back,
+        and anyone who knows the run id can declare a ``gone`` token (liveliness is not
+        signed), but only the peer itself can withdraw its token."""
+        if name in self.left_told:
+            return
+        self.left_told.add(name)
+        for st in seats:
+            if st.started and not st.failed:
+                st.actor.on_left(name, st.out)
+
+    def _say_gone(self, actor: Actor) -> None:
+        """Before an actor that stopped on its own error withdraws its token: its peers
+        drop it at once, without the wait a lost link gets (``on_left``)."""
+        if self.session is not None:
+            self._gone_tokens.append(self.session.liveliness().declare_token(keys.full(self.run_id, keys.gone(actor.name))))
 
     def _withdraw(self, st: _Seat) -> None:
         """A co-hosted actor that stopped on its own error leaves as if its process had
@@ -366,8 +408,6 @@ class ZenohBus:
         and go on without it, and it gets nothing more. The process goes on with the
         others (before, it stayed alive without publishing, and its lockstep peers
         waited until the supervisor's stall timeout ended the run)."""
-        st.failed = True
-        st.held = []
         token = self._tokens.pop(self.actors.index(st.actor), None)
         if token is not None:
             token.undeclare()

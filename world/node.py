@@ -110,6 +110,11 @@ class WorldActor(Actor):
         else:
             self._drop(i, out)
 
+    def on_left(self, name: str, out: Outbox) -> None:
+        if name.startswith("uav/") and int(name.split("/")[1]) in self.alive:
+            log.warning("world: %s stopped on its own error at step %d; stepping on without it", name, self.k)
+            self._drop(int(name.split("/")[1]), out)
+
     def _drop(self, i: int, out: Outbox) -> None:
         self.away.pop(i, None)
         self.alive.discard(i)

@@ -6,6 +6,8 @@ import threading
 import time
 from collections import Counter
 
+import zenoh
+
 from setfleet.protocol.bus import Actor
 from setfleet.protocol.net import free_port
 from setfleet.protocol.zenoh_bus import ZenohBus, ZenohOptions
@@ -131,3 +133,52 @@ def test_an_actor_that_raises_is_kept_alive_unless_a_dead_peer_is_better():
         fb.stop.set()
         t.join(10)
         assert not t.is_alive()
+
+
+class Watcher(Chatter):
+    """A chatter that notes the peers that left for good, and is never done."""
+
+    def __init__(self, me: str, others: list[str]):
+        super().__init__(me, others)
+        self.left: list[str] = []
+
+    def on_left(self, name: str, out) -> None:
+        self.left.append(name)
+
+    @property
+    def done(self) -> bool:
+        return False
+
+
+def test_a_co_hosted_actor_that_stops_on_its_error_leaves_for_good_and_the_others_go_on():
+    """It withdraws its token after declaring ``gone``: a peer in its process and one
+    elsewhere are told it left (``on_left``, once), the process goes on, and the failed
+    actor gets nothing more. A ``gone`` token alone, from anyone, drops no one alive."""
+    port, run = free_port(), "gone-test"
+    f, here, there = Fragile("f", ["h", "t"]), Watcher("h", ["f", "t"]), Watcher("t", ["f", "h"])
+    f.stops_on_error = True
+    hub = ZenohBus([f, here], run, ZenohOptions([f"tcp/127.0.0.1:{port}"], []), startup_timeout_s=20)
+    lone = ZenohBus(there, run, ZenohOptions([], [f"tcp/127.0.0.1:{port}"]), startup_timeout_s=20)
+    threads = [threading.Thread(target=b.run, daemon=True) for b in (hub, lone)]
+    for t in threads:
+        t.start()
+    try:
+        deadline = time.monotonic() + 20
+        while not (here.left and there.left) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert here.left == ["chat-f"] and there.left == ["chat-f"]
+        assert threads[0].is_alive() and hub.failed_actors == {"chat-f"} and f.rejected["error"] == 1
+        conf = zenoh.Config()
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        conf.insert_json5("connect/endpoints", f'["tcp/127.0.0.1:{port}"]')
+        with zenoh.open(conf) as stranger:
+            token = stranger.liveliness().declare_token(f"setfleet/{run}/gone/chat-h")
+            time.sleep(1.0)
+            assert there.left == ["chat-f"]  # chat-h's own token is still there
+            token.undeclare()
+    finally:
+        for b in (hub, lone):
+            b.stop.set()
+        for t in threads:
+            t.join(10)
+    assert not any(t.is_alive() for t in threads)

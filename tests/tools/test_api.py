@@ -247,6 +247,8 @@ def test_a_uav_that_raises_outside_its_planner_drops_out_and_the_fleet_goes_on(p
     assert s["stopped_on_error"] == ["uav/1"] and s["exit_codes"]["uav/1"] == 1
     assert s["containment"]["violations"] == 0 and all(p is not None for p in s["phi"])  # every step, without UAV 1
     assert "RuntimeError: an estimator bug" in (out / "logs" / "uav-1.log").read_text()
+    world = (out / "logs" / "world.log").read_text()  # dropped at once, not waited for: it said it left (keys.gone)
+    assert "uav/1 stopped on its own error at step 4; stepping on without it" in world and "unreachable for" not in world
 
 
 @pytest.mark.slow
@@ -268,3 +270,5 @@ def test_a_uav_that_raises_in_a_shared_process_drops_out_and_the_others_go_on(pl
     assert {k for r, k in fused if r == "uav/1/fused"} == {0, 1, 2}  # it raised in step 3, before publishing it
     assert all((f"uav/{i}/fused", k) in fused for i in (0, 2) for k in range(8))  # the others flew every step
     assert "RuntimeError: an estimator bug" in (out / "logs" / "uavs-0-2.log").read_text()
+    world = (out / "logs" / "world.log").read_text()
+    assert "uav/1 stopped on its own error at step 4; stepping on without it" in world and "unreachable for" not in world
