@@ -23,8 +23,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import zenoh
@@ -34,6 +33,7 @@ from setfleet.protocol.errors import SetfleetError
 from setfleet.protocol.net import free_port
 from setfleet.protocol.zenoh_bus import CLOSE_S, RUN_KEY_ENV, STARTUP_TIMEOUT_S, ZenohOptions, close_within, session_config
 from setfleet.tools.runtime.groups import uav_groups
+from setfleet.tools.runtime.outcome import ProcessesResult, collect
 from setfleet.tools.runtime.hosts import ROUTER_RESTARTS, HostPlan, HostWatch, router_argv, wait_listening
 from setfleet.tools.runtime.progress import StepBar
 from setfleet.protocol.scenario import Scenario
@@ -88,22 +88,6 @@ class Proc:
     host: str | None = None  # with --hosts: the host it runs on
     router: bool = False  # a host's Zenoh router (started first, stopped last)
     restarts: int = 0
-
-
-@dataclass
-class ProcessesResult:
-    wall_s: float
-    startup_s: float | None
-    published: int
-    recorded: int
-    rejected: dict[str, int]
-    exit_codes: dict[str, int | None]
-    unauthenticated: int = 0
-    stats: dict[str, dict] = field(default_factory=dict)
-    repairs: dict[str, int] = field(default_factory=dict)  # GEOS results redone, by operation
-    planner_errors: dict[str, dict] = field(default_factory=dict)  # UAV -> {count, first}: steps it held its heading
-    stopped_on_error: list[str] = field(default_factory=list)  # actors that raised and stopped (Actor.stops_on_error)
-    died: dict[str, int] = field(default_factory=dict)  # UAV processes that ended badly on their own: name -> exit code
 
 
 def plan_processes(sc: Scenario, out: Path, run_id: str, args) -> tuple[list[Proc], ZenohOptions]:
@@ -270,7 +254,7 @@ def _run_processes(sc: Scenario, out: Path, run_id: str, args) -> ProcessesResul
     finally:
         _shutdown(procs, interrupted or error is not None)
     wall = progress.wall_s(progress.last_step + 1) or (time.perf_counter() - t0)
-    result = _collect(out, procs, wall, (progress.first_at - t0) if progress.first_at else None,
+    result = collect(out, procs, wall, (progress.first_at - t0) if progress.first_at else None,
                       stopped=interrupted or error is not None)
     if interrupted:
         raise KeyboardInterrupt
@@ -457,51 +441,3 @@ def _shutdown(procs: list[Proc], interrupted: bool = False) -> None:
                     p.popen.wait(timeout=max(0.0, deadline - time.monotonic()))
                 except subprocess.TimeoutExpired:
                     pass
-
-
-def _hosted(p: Proc) -> set[str]:
-    """The actors of a UAV process: ``uav/3``, or ``uavs/0-5`` for six."""
-    if p.name.startswith("uavs/"):
-        first, last = (int(x) for x in p.name[len("uavs/"):].split("-"))
-        return {f"uav/{i}" for i in range(first, last + 1)}
-    return {p.name}
-
-
-def _collect(out: Path, procs: list[Proc], wall: float, startup: float | None, stopped: bool = False) -> ProcessesResult:
-    """What the processes left. ``died``: a UAV process that ended with a failure status
-    when nothing told it to (not the fault plan's kill, not the stop of a failed or
-    interrupted run, not after one of its UAVs stopped on its own error, which
-    ``stopped_on_error`` names): killed from outside, out of memory, a crash of the
-    interpreter. The fleet went on without it, as after a kill, and the run says so."""
-    stats = {}
-    for f in sorted((out / "stats").glob("*.json")):
-        try:
-            stats[f.stem] = json.loads(f.read_text(encoding="utf-8"))
-        except (OSError, json.JSONDecodeError):
-            continue
-    rejected: Counter[str] = Counter()
-    repairs: Counter[str] = Counter()
-    for s in stats.values():
-        rejected.update(s.get("rejected", {}))
-        repairs.update(s.get("repairs", {}))
-    stopped_on_error = sorted(s.get("name", name) for name, s in stats.items() if s.get("stopped_on_error"))
-    died = {} if stopped else {
-        p.name: p.popen.returncode for p in procs
-        if p.popen is not None and p.popen.returncode not in (0, None) and not (p.required or p.router or p.killed)
-        and not (_hosted(p) & set(stopped_on_error))
-    }
-    return ProcessesResult(
-        wall_s=wall,
-        startup_s=startup,
-        published=sum(s.get("published", 0) for s in stats.values()),
-        recorded=stats.get("recorder", {}).get("recorded", 0),
-        rejected=dict(rejected),
-        repairs=dict(repairs),
-        exit_codes={p.name: p.popen.returncode for p in procs if p.popen is not None},
-        unauthenticated=sum(s.get("unauthenticated", 0) for s in stats.values()),
-        stats=stats,
-        planner_errors={name.split("-", 1)[1]: {"count": s["planner_errors"], "first": s.get("planner_first_error")}
-                        for name, s in stats.items() if name.startswith("uav-") and s.get("planner_errors")},
-        stopped_on_error=stopped_on_error,
-        died=died,
-    )
