@@ -10,6 +10,7 @@ from pathlib import Path
 
 from setfleet.protocol.net import add_zenoh_flags
 from setfleet.protocol.scenario import CRITERIA, PLANNERS, ScenarioError, builtin_names, load_scenario, with_overrides
+from setfleet.tools.runtime.outcome import actors_of
 
 
 def _scenario_from_args(args) -> "Scenario":  # noqa: F821
@@ -52,14 +53,8 @@ def _log_of(logs: Path, name: str) -> Path:
     """The log of the process that ran actor ``name``: its own, or that of the UAVs it
     shared a process with (``--uavs-per-process``: ``uavs-<first>-<last>.log``)."""
     own = logs / f"{name.replace('/', '-')}.log"
-    if own.exists() or not name.startswith("uav/"):
-        return own
-    uav = int(name.split("/")[1])
-    for f in sorted(logs.glob("uavs-*-*.log")):
-        first, last = f.stem.split("-")[1:3]
-        if int(first) <= uav <= int(last):
-            return f
-    return own
+    shared = [f for f in sorted(logs.glob("uavs-*-*.log")) if name in actors_of(f.stem.replace("-", "/", 1))]
+    return own if own.exists() or not shared else shared[0]
 
 
 def cmd_run(args) -> int:

@@ -26,12 +26,12 @@ class ProcessesResult:
     died: dict[str, int] = field(default_factory=dict)  # UAV processes that ended badly on their own: name -> exit code
 
 
-def _hosted(p) -> set[str]:
-    """The actors of a UAV process: ``uav/3``, or ``uavs/0-5`` for six."""
-    if p.name.startswith("uavs/"):
-        first, last = (int(x) for x in p.name[len("uavs/"):].split("-"))
+def actors_of(process: str) -> set[str]:
+    """The actors of a process by its name: ``uav/3`` itself, ``uavs/0-5`` six UAVs."""
+    if process.startswith("uavs/"):
+        first, last = (int(x) for x in process[len("uavs/"):].split("-"))
         return {f"uav/{i}" for i in range(first, last + 1)}
-    return {p.name}
+    return {process}
 
 
 def collect(out: Path, procs: list, wall: float, startup: float | None, stopped: bool = False) -> ProcessesResult:
@@ -55,7 +55,7 @@ def collect(out: Path, procs: list, wall: float, startup: float | None, stopped:
     died = {} if stopped else {
         p.name: p.popen.returncode for p in procs
         if p.popen is not None and p.popen.returncode not in (0, None) and not (p.required or p.router or p.killed)
-        and not (_hosted(p) & set(stopped_on_error))
+        and not (actors_of(p.name) & set(stopped_on_error))
     }
     return ProcessesResult(
         wall_s=wall,
