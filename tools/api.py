@@ -57,7 +57,8 @@ def _processes_extra(res) -> dict:
     return {"executor": "processes", "messages_published": res.published, "messages_recorded": res.recorded,
             "rejected": res.rejected, "geometry_repairs": res.repairs, "planner_errors": res.planner_errors,
             "unauthenticated": res.unauthenticated, "startup_s": res.startup_s, "exit_codes": res.exit_codes,
-            "stopped_on_error": res.stopped_on_error, "died": res.died}
+            "stopped_on_error": res.stopped_on_error, "died": res.died,
+            "stopped_outside": res.stopped_outside}
 
 
 @dataclass

@@ -108,7 +108,11 @@ def cmd_run(args) -> int:
         how = f"was killed by signal {-rc}" if rc < 0 else f"exited with status {rc}"
         print(f"setfleet run: {name} {how} before the end, not by the scenario's faults, and the fleet went on "
               f"without it (see {_log_of(out / 'logs', name)})", file=sys.stderr)
-    return 0 if res.ok and not failed and not res.summary.get("stopped_on_error") and not res.summary.get("died") else 1
+    for name in res.summary.get("stopped_outside") or []:
+        print(f"setfleet run: {name} was stopped from outside (SIGSTOP) and never resumed; the fleet went on without "
+              f"it, and it was killed once the world was done", file=sys.stderr)
+    bad = failed or any(res.summary.get(k) for k in ("stopped_on_error", "died", "stopped_outside"))
+    return 0 if res.ok and not bad else 1
 
 
 def cmd_check(args) -> int:

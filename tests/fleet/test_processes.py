@@ -200,6 +200,36 @@ def test_a_uav_killed_from_outside_is_reported_and_the_run_exits_1(tmp_path):
     assert ("uav/0/fused", 79) in fused and ("uav/2/fused", 79) in fused
 
 
+def test_a_uav_stopped_from_outside_is_ended_once_the_world_is_done(tmp_path):
+    # SIGSTOP, never resumed: the fleet went on without it, but its process never exits,
+    # and the run used to end after the fleet with "no progress" (an error, rc 1).
+    out = tmp_path / "run"
+    port, run_id = free_port(), f"sigstop-{os.getpid()}"
+    p = subprocess.Popen(SETFLEET + ["run", "paper-moving", "--planner", "lawnmower", "--steps", "60", "--out", str(out),
+                                     "--quiet", "--no-rrd", "--listen", f"tcp/127.0.0.1:{port}", "--run-id", run_id],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    pid = None
+    try:
+        with watch_fleet(port, run_id) as fleet:
+            fleet.wait_step(5, p)
+        pid = json.loads((out / "pids.json").read_text())["uav/1"]
+        os.kill(pid, signal.SIGSTOP)
+        _, err = p.communicate(timeout=180)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.communicate()
+        if pid is not None and wait_gone([pid], timeout=5):
+            os.kill(pid, signal.SIGKILL)  # ours to clean up if the test fails
+    assert p.returncode == 1, err
+    assert "uav/1 was stopped from outside (SIGSTOP) and never resumed" in err and "no progress" not in err
+    s = json.loads((out / "summary.json").read_text())
+    assert "error" not in s and s["stopped_outside"] == ["uav/1"] and s["died"] == {}
+    assert s["containment"]["violations"] == 0 and all(phi is not None for phi in s["phi"])
+    fused = contents(out / "log.mcap")
+    assert ("uav/0/fused", 59) in fused and ("uav/2/fused", 59) in fused
+
+
 def test_a_run_started_with_sigint_ignored_still_stops_on_it(tmp_path):
     # A parent that ignores SIGINT (a background job, a test runner's worker) hands that
     # on, and Python then installs no handler of its own: the supervisor sets one.

@@ -24,6 +24,7 @@ class ProcessesResult:
     planner_errors: dict[str, dict] = field(default_factory=dict)  # UAV -> {count, first}: steps it held its heading
     stopped_on_error: list[str] = field(default_factory=list)  # actors that raised and stopped (Actor.stops_on_error)
     died: dict[str, int] = field(default_factory=dict)  # UAV processes that ended badly on their own: name -> exit code
+    stopped_outside: list[str] = field(default_factory=list)  # UAV processes stopped from outside, killed once the world was done
 
 
 def actors_of(process: str) -> set[str]:
@@ -55,7 +56,7 @@ def collect(out: Path, procs: list, wall: float, startup: float | None, stopped:
     died = {} if stopped else {
         p.name: p.popen.returncode for p in procs
         if p.popen is not None and p.popen.returncode not in (0, None) and not (p.required or p.router or p.killed)
-        and not (actors_of(p.name) & set(stopped_on_error))
+        and not p.stopped_outside and not (actors_of(p.name) & set(stopped_on_error))
     }
     return ProcessesResult(
         wall_s=wall,
@@ -71,4 +72,5 @@ def collect(out: Path, procs: list, wall: float, startup: float | None, stopped:
                         for name, s in stats.items() if name.startswith("uav-") and s.get("planner_errors")},
         stopped_on_error=stopped_on_error,
         died=died,
+        stopped_outside=sorted(p.name for p in procs if p.stopped_outside),
     )

@@ -85,6 +85,7 @@ class Proc:
     log_path: Path | None = None
     stopped: bool = False  # SIGSTOPped by a freeze
     killed: bool = False  # SIGKILLed by a fault
+    stopped_outside: bool = False  # found stopped (SIGSTOP from outside) once the world was done, and killed
     host: str | None = None  # with --hosts: the host it runs on
     router: bool = False  # a host's Zenoh router (started first, stopped last)
     restarts: int = 0
@@ -375,6 +376,9 @@ def _supervise(sc: Scenario, run_id: str, procs: list[Proc], own: ZenohOptions, 
                 rc = p.popen.poll()
                 if rc is not None and p.required and rc != 0 and not p.router:
                     return f"{p.name} exited with status {rc} before the run ended; see {p.log_path}"
+            world = by_name.get("world")
+            if world is not None and world.popen is not None and world.popen.poll() is not None:
+                _end_stopped(procs)
             fleet_done = all(p.popen.poll() is not None for p in procs if p.name != "recorder" and not p.router)
             if hosts is not None and (err := hosts.check(steps_seen, sc.steps - 1, finished=fleet_done)):
                 return err
@@ -411,6 +415,28 @@ def _signal(p: Proc, sig: int) -> None:
 def _kill(p: Proc) -> None:
     _signal(p, signal.SIGKILL)
     p.killed = True
+
+
+def _end_stopped(procs: list[Proc]) -> None:
+    """The world is done: a UAV process that someone stopped (SIGSTOP, not a freeze of the
+    scenario) will never exit, and the fleet went on without it. It is killed and named
+    (``stopped_outside``), so that the run ends with the log it has, not after the stall
+    timeout with an error."""
+    for p in procs:
+        if p.popen is not None and p.popen.poll() is None and not (p.required or p.router or p.stopped) and _state(p.popen.pid) == "T":
+            p.stopped_outside = True
+            _signal(p, signal.SIGKILL)
+            p.popen.wait()
+
+
+def _state(pid: int) -> str | None:
+    """A process's state letter (``T``: stopped by a signal), from /proc; None elsewhere."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            stat = f.read()
+    except OSError:
+        return None
+    return stat[stat.rindex(b")") + 2 : stat.rindex(b")") + 3].decode()
 
 
 def _shutdown(procs: list[Proc], interrupted: bool = False) -> None:
