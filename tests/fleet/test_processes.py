@@ -174,24 +174,35 @@ def test_sigint_to_the_supervisor_leaves_a_finished_log(tmp_path):
             os.kill(pid, 0)
 
 
-def test_a_uav_killed_from_outside_is_reported_and_the_run_exits_1(tmp_path):
-    # The fleet survives it as a fault of the scenario, but no fault of the scenario did
-    # it: the run used to end with status 0 and nothing said.
-    out = tmp_path / "run"
-    port, run_id = free_port(), f"outside-{os.getpid()}"
-    p = subprocess.Popen(SETFLEET + ["run", "paper-moving", "--planner", "lawnmower", "--steps", "80", "--out", str(out),
+def signalled_run(out: Path, sig: int, steps: int) -> tuple[int, str]:
+    """paper-moving (lawnmower) over Zenoh, with UAV 1's process sent ``sig`` from outside
+    once the world has served step 5: the run's exit code and stderr."""
+    port, run_id = free_port(), f"signalled-{os.getpid()}-{sig}"
+    p = subprocess.Popen(SETFLEET + ["run", "paper-moving", "--planner", "lawnmower", "--steps", str(steps), "--out", str(out),
                                      "--quiet", "--no-rrd", "--listen", f"tcp/127.0.0.1:{port}", "--run-id", run_id],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    pid = None
     try:
         with watch_fleet(port, run_id) as fleet:
             fleet.wait_step(5, p)
-        os.kill(json.loads((out / "pids.json").read_text())["uav/1"], signal.SIGKILL)
+        pid = json.loads((out / "pids.json").read_text())["uav/1"]
+        os.kill(pid, sig)
         _, err = p.communicate(timeout=180)
     finally:
         if p.poll() is None:
             p.kill()
             p.communicate()
-    assert p.returncode == 1, err
+        if pid is not None and wait_gone([pid], timeout=5):
+            os.kill(pid, signal.SIGKILL)  # ours to clean up if the test fails
+    return p.returncode, err
+
+
+def test_a_uav_killed_from_outside_is_reported_and_the_run_exits_1(tmp_path):
+    # The fleet survives it as a fault of the scenario, but no fault of the scenario did
+    # it: the run used to end with status 0 and nothing said.
+    out = tmp_path / "run"
+    rc, err = signalled_run(out, signal.SIGKILL, 80)
+    assert rc == 1, err
     assert "uav/1 was killed by signal 9 before the end, not by the scenario's faults" in err
     s = json.loads((out / "summary.json").read_text())
     assert s["died"] == {"uav/1": -signal.SIGKILL} and s["stopped_on_error"] == []
@@ -204,24 +215,8 @@ def test_a_uav_stopped_from_outside_is_ended_once_the_world_is_done(tmp_path):
     # SIGSTOP, never resumed: the fleet went on without it, but its process never exits,
     # and the run used to end after the fleet with "no progress" (an error, rc 1).
     out = tmp_path / "run"
-    port, run_id = free_port(), f"sigstop-{os.getpid()}"
-    p = subprocess.Popen(SETFLEET + ["run", "paper-moving", "--planner", "lawnmower", "--steps", "60", "--out", str(out),
-                                     "--quiet", "--no-rrd", "--listen", f"tcp/127.0.0.1:{port}", "--run-id", run_id],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    pid = None
-    try:
-        with watch_fleet(port, run_id) as fleet:
-            fleet.wait_step(5, p)
-        pid = json.loads((out / "pids.json").read_text())["uav/1"]
-        os.kill(pid, signal.SIGSTOP)
-        _, err = p.communicate(timeout=180)
-    finally:
-        if p.poll() is None:
-            p.kill()
-            p.communicate()
-        if pid is not None and wait_gone([pid], timeout=5):
-            os.kill(pid, signal.SIGKILL)  # ours to clean up if the test fails
-    assert p.returncode == 1, err
+    rc, err = signalled_run(out, signal.SIGSTOP, 60)
+    assert rc == 1, err
     assert "uav/1 was stopped from outside (SIGSTOP) and never resumed" in err and "no progress" not in err
     s = json.loads((out / "summary.json").read_text())
     assert "error" not in s and s["stopped_outside"] == ["uav/1"] and s["died"] == {}
