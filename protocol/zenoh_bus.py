@@ -160,8 +160,7 @@ class ZenohBus:
         self.unauthenticated = 0
         self.started_at: float | None = None
         self.closed_cleanly = True
-        self.failed = False  # an actor stopped on its own error (Actor.stops_on_error)
-        self.failed_actors: set[str] = set()  # ... which ones (several actors: the others go on)
+        self.failed_actors: set[str] = set()  # actors that stopped on their own error (Actor.stops_on_error)
         self._tokens: dict[int, object] = {}  # seat -> its liveliness token, while declared
         self._gone_tokens: list = []  # those of the failed actors (keys.gone), to the end
         self.left: set[str] = set()  # peers that said they left for good (keys.gone)
@@ -169,6 +168,11 @@ class ZenohBus:
         # Several actors: each one's subscriptions, and which of them take a key (cached).
         self._local = [tuple(a.subscriptions()) for a in self.actors] if len(self.actors) > 1 else None
         self._takers: dict[str, list[int]] = {}
+
+    @property
+    def failed(self) -> bool:
+        """An actor stopped on its own error (alone in its process, the process stopped)."""
+        return bool(self.failed_actors)
 
     # --- callbacks: enqueue only ----------------------------------------------------
     def _on_sample(self, seat: int, sample: zenoh.Sample) -> None:
@@ -374,7 +378,6 @@ class ZenohBus:
             actor.rejected["error"] += 1
             if actor.stops_on_error:  # ... unless a dead peer is better (Actor)
                 log.error("%s stops: its peers go on without it", actor.name)
-                self.failed = True
                 self.failed_actors.add(actor.name)
                 st.failed, st.held = True, []  # nothing more for it (what a start held included)
                 self._say_gone(actor)
