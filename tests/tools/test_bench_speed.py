@@ -34,6 +34,9 @@ def test_bench_speed_quick_makes_the_table_and_audits_clean(tmp_path):
     assert md.strip() == r.stdout.strip()
     m = re.search(r"Host calibration .*: (\d+\.\d+) at the start, (\d+\.\d+) at the end", md)
     assert m and all(float(x) > 0 for x in m.groups())
+    # and one taken before each run, so that a figure goes with the host's speed then
+    m = re.search(r"before each run (\d+\.\d+)( - (\d+\.\d+))? \(median (\d+\.\d+)\)", md)
+    assert m and float(m.group(1)) > 0 and float(m.group(4)) >= float(m.group(1)), md[:800]
     for s in SECTIONS:
         assert s in md, s
     # every phase of a UAV step, the world's step and every message kind are reported
@@ -64,10 +67,12 @@ def test_bench_speed_quick_makes_the_table_and_audits_clean(tmp_path):
         assert cells[13] != "-", cells  # RSS per UAV
         # the 6 UAVs again in 4 processes of 2 (--uavs-per-process), the 3 not
         assert (cells[8] != "-" and "2 a process" in cells[8]) == (n == 6), cells
+        # the calibration before the run, and before the hosted one where there is one
+        assert re.fullmatch(r"\d+\.\d{3}" + (r" / \d+\.\d{3}" if n == 6 else ""), cells[-1]), cells
     assert "Containment violations in all runs: 0" in md
     # issue 13's target of processes against the in-process executor, from both executors' runs
     for name in ("paper-static", "paper-moving"):
-        assert re.search(rf"\| {name}: processes over Zenoh >= 0.8 x the in-process speed \(median RTFs\) \| \d+\.\d+ \| (met|MISSED) \|", md), name
+        assert re.search(rf"\| {name}: processes over Zenoh >= 0.8 x the in-process speed \(median RTFs\) \| \d+\.\d+ \| (met|MISSED) \| \d+\.\d{{3}}", md), name
     assert not re.search(r"\| (processes|inprocess) \| \d+ \| \d+ \| [1-9]", md), "a run with violations"
     assert (out / "scaling.png").stat().st_size > 1000
     assert (out / "runs" / "paper-static-proc-1" / "log.mcap").is_file()

@@ -384,7 +384,10 @@ def main(args) -> int:
                disable=True if args.no_progress else None, file=sys.stderr)
     for group, label, executor, run_out, per in jobs:
         bar.set_postfix_str(f"{label} {executor}")
-        runs.setdefault(group, []).append(run_cli(label, files[group], run_out, executor, args.config, per))
+        calib = calibrate(repeats=3)
+        run = run_cli(label, files[group], run_out, executor, args.config, per)
+        run.calib_s = calib
+        runs.setdefault(group, []).append(run)
         bar.update(1)
     lr = None
     if long_steps:

@@ -48,6 +48,9 @@ class Run:
     step_cpu_s: dict[str, float] = field(default_factory=dict)
     stepping_steps: int = 0  # steps those CPU seconds cover (all but step 0)
     per_process: int = 1  # UAVs a UAV process hosts (setfleet run --uavs-per-process)
+    # The host calibration (speed.calibrate) taken just before the run: the same code ran
+    # 2 x slower at times within minutes, so each figure goes with the host's speed then.
+    calib_s: float | None = None
 
     @property
     def ok(self) -> bool:
@@ -121,6 +124,7 @@ def _rows_scaling(runs: dict[str, list[Run]], scaled: dict[str, Scenario]) -> li
             "cpu_uav": statistics.fmean(uav_cpu) if uav_cpu and None not in uav_cpu else None,
             "cpu_recorder": proc.cpu_ms("recorder") if proc else None,
             "first": proc.first_step_s if proc else None,
+            "calib_proc": proc.calib_s if proc else None, "calib_hosted": hosted.calib_s if hosted else None,
             "violations": sum(max(0, r.violations) for r in rs) if rs and all(r.violations >= 0 for r in rs) else None,
             "ok": bool(rs) and all(r.ok for r in rs),
         })
@@ -130,6 +134,7 @@ def _rows_scaling(runs: dict[str, list[Run]], scaled: dict[str, Scenario]) -> li
 def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: list[int],
            load0, calib: tuple[float, float], bench_s: float, plots: Path) -> str:
     load1 = os.getloadavg()
+    every = [r.calib_s for rs in runs.values() for r in rs if r.calib_s is not None]
     L: list[str] = []
     L.append("# setfleet bench speed")
     L.append("")
@@ -138,7 +143,9 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
              + f"; {repeat} run(s) of each paper scenario (medians); "
              f"{os.cpu_count()} CPUs; load average {load0[0]:.1f} at the start, {load1[0]:.1f} at the end; "
              f"bench took {bench_s:.0f} s{' (--quick)' if args.quick else ''}. Host calibration (a fixed workload "
-             f"outside setfleet, CPU s; higher is a slower host): {calib[0]:.3f} at the start, {calib[1]:.3f} at the end.")
+             f"outside setfleet, CPU s; higher is a slower host): {calib[0]:.3f} at the start, {calib[1]:.3f} at the end"
+             + (f"; before each run {calib_range(every)} (median {statistics.median(every):.3f})" if every else "")
+             + ". The tables give the calibration before each run (\"calibration\"): read a figure with it.")
     L.append("Realtime factor: steps x period / wall time of the stepping (summary.json). Processes: "
              "`setfleet run` over Zenoh on loopback, the recorder writing log.mcap; in-process: "
              "`setfleet run --executor inprocess` (one process, in-memory bus). Both draw recording.rrd from log.mcap once "
@@ -161,10 +168,11 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
             fmt(median(r.cmd_s for r in proc), ".1f"), fmt_rtf(median(r.rtf for r in inproc)),
             fmt(wp / wi if wp and wi else None, ".2f"),
             fmt(median(r.cpu_ms() for r in proc), ".0f") + " / " + fmt(median(r.cpu_ms() for r in inproc), ".0f"),
+            calib_range(r.calib_s for r in proc),
         ])
     L.append(table(["scenario", "steps", "RTF (median)", "RTF range", "start-up to first step (s, supervisor)",
                     "command to first step (s)", "command total (s)", "in-process RTF", "processes / in-process wall",
-                    "CPU ms per step while stepping, processes / in-process"], rows))
+                    "CPU ms per step while stepping, processes / in-process", "calibration before the processes runs"], rows))
     L.append("")
     L.append("Start-up (supervisor) is summary.json's startup_s: from spawning the processes to the first fused sets. "
              "Command to first step adds the interpreter and imports of `setfleet run` (from the moment the bench "
@@ -310,11 +318,12 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
             fmt(r["cpu_uav"], ".1f"), fmt(r["cpu_recorder"], ".1f"),
             fmt(r["rss_uav"], ".0f"), fmt(r["rss_world"], ".0f"), fmt(r["rss_recorder"], ".0f"), fmt(r["rss_inproc"], ".0f"),
             fmt(r["first"], ".2f"), fmt(r["violations"], "d"),
+            fmt(r["calib_proc"], ".3f") + (f" / {fmt(r['calib_hosted'], '.3f')}" if r["per_process"] else ""),
         ])
     L.append(table(["UAVs", "graph", "area", "targets", "buildings", "steps", "RTF processes", "RTF in-process",
                     "RTF, UAVs hosted together (UAVs and RSS a process)", "processes / in-process wall", "CPU ms/step stepping, proc / in-proc", "CPU ms/step per UAV process",
                     "CPU ms/step recorder", "RSS MB per UAV (max)", "RSS MB world", "RSS MB recorder",
-                    "RSS MB in-process", "command to first step (s)", "violations"], rows))
+                    "RSS MB in-process", "command to first step (s)", "violations", "calibration before the run (processes / hosted)"], rows))
     L.append("")
     L.append("With paper-moving's complete graph each UAV receives, decodes and fuses the estimate of every other "
              "UAV, so the work per step grows as the square of the fleet; with a ring, two neighbours each. "
@@ -381,43 +390,44 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
     rtf = median(r.rtf for r in st)
     first = median(r.first_step_s for r in st)
     trows.append([f"paper-static, processes, >= {TARGET_RTF_STATIC:g}x realtime (T = 1 s), planner {args.planner}",
-                  fmt(rtf) + "x", _verdict(rtf, TARGET_RTF_STATIC, True)])
+                  fmt(rtf) + "x", _verdict(rtf, TARGET_RTF_STATIC, True), calib_range(r.calib_s for r in st)])
     for name in own:
-        dr = median(r.rtf for r in runs.get(name, []) if r.executor == "processes")
+        dp = [r for r in runs.get(name, []) if r.executor == "processes"]
+        dr = median(r.rtf for r in dp)
         trows.append([f"the same with the default planner ({papers[name].planner.kind}; issue 13)", fmt(dr) + "x",
-                      _verdict(dr, TARGET_RTF_STATIC, True)])
+                      _verdict(dr, TARGET_RTF_STATIC, True), calib_range(r.calib_s for r in dp)])
     trows.append([f"paper-static, first step within {TARGET_FIRST_STEP_S:g} s of the command", fmt(first, ".2f") + " s",
-                  _verdict(first, TARGET_FIRST_STEP_S, False)])
+                  _verdict(first, TARGET_FIRST_STEP_S, False), calib_range(r.calib_s for r in st)])
     for name in ("paper-static", "paper-moving"):
         rs = runs.get(name, [])
         wp = median(r.rtf for r in rs if r.executor == "processes")
         wi = median(r.rtf for r in rs if r.executor == "inprocess")
         ratio = wp / wi if wp and wi else None
         trows.append([f"{name}: processes over Zenoh >= {TARGET_PROC_OVER_INPROC:g} x the in-process speed (median RTFs)",
-                      fmt(ratio, ".2f"), _verdict(ratio, TARGET_PROC_OVER_INPROC, True)])
+                      fmt(ratio, ".2f"), _verdict(ratio, TARGET_PROC_OVER_INPROC, True), calib_range(r.calib_s for r in rs)])
     for big in (r for r in srows if r["uavs"] in (24, 48)):
         target = TARGET_RTF_24.get(big["graph"]) if big["uavs"] == 24 else TARGET_RTF_48
         if target is None:
             continue
         x0, y0, x1, y1 = big["sc"].bounds
         trows.append([f"{big['uavs']} UAVs on {(x1 - x0) / 1000:g} x {(y1 - y0) / 1000:g} km ({big['graph']} graph), >= {target:g}x realtime",
-                      fmt_rtf(big["rtf_proc"]) + "x", _verdict(big["rtf_proc"], target, True)])
+                      fmt_rtf(big["rtf_proc"]) + "x", _verdict(big["rtf_proc"], target, True), fmt(big["calib_proc"], ".3f")])
         if big["per_process"]:
             trows.append([f"the same, its UAVs in {math.ceil(big['uavs'] / big['per_process'])} processes ({big['per_process']} each)",
-                          fmt_rtf(big["rtf_hosted"]) + "x", _verdict(big["rtf_hosted"], target, True)])
+                          fmt_rtf(big["rtf_hosted"]) + "x", _verdict(big["rtf_hosted"], target, True), fmt(big["calib_hosted"], ".3f")])
         trows.append([f"{big['uavs']} UAVs ({big['graph']} graph), < {TARGET_RSS_UAV_MB:g} MB resident per UAV process",
-                      fmt(big["rss_uav"], ".0f") + " MB", _verdict(big["rss_uav"], TARGET_RSS_UAV_MB, False)])
+                      fmt(big["rss_uav"], ".0f") + " MB", _verdict(big["rss_uav"], TARGET_RSS_UAV_MB, False), ""])
     if lr is not None:
         _, _, ratio = flat_ratio(lr.cpu, lr.steps)
         trows.append([f"cost per step flat: last 100 steps <= {TARGET_FLAT_RATIO:g} x steps 100-200 (CPU)", fmt(ratio, ".2f"),
-                      _verdict(ratio, TARGET_FLAT_RATIO, False)])
+                      _verdict(ratio, TARGET_FLAT_RATIO, False), ""])
         for i, name in enumerate(("Zbar", "Z_j")):
             early, late = vertex_peaks(lr.vertices, i)
             trows.append([f"{name} vertices do not grow: largest in the last 100 steps <= {TARGET_FLAT_RATIO:g} x largest in steps 100-200",
                           f"{fmt(late, 'd')} / {fmt(early, 'd')}",
-                          _verdict(late / early if early and late is not None else None, TARGET_FLAT_RATIO, False)])
-    trows.append(["containment violations = 0", str(total_v), "met" if total_v == 0 and not missing else "MISSED"])
-    L.append(table(["target", "measured", ""], trows))
+                          _verdict(late / early if early and late is not None else None, TARGET_FLAT_RATIO, False), ""])
+    trows.append(["containment violations = 0", str(total_v), "met" if total_v == 0 and not missing else "MISSED", ""])
+    L.append(table(["target", "measured", "", "calibration before the run(s)"], trows))
     if args.quick:
         L.append("")
         L.append("(--quick: a few steps, small fleets; the figures are not the targets' conditions.)")
@@ -435,6 +445,14 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
 def _proc_order(name: str):
     head, _, tail = name.partition("/")
     return ({"supervisor": 0, "world": 1, "recorder": 2}.get(head, 3), int(tail) if tail.isdigit() else 0)
+
+
+def calib_range(values) -> str:
+    """The calibrations of some runs: one figure, or their range."""
+    v = [x for x in values if x is not None]
+    if not v:
+        return "-"
+    return f"{v[0]:.3f}" if len(v) == 1 or min(v) == max(v) else f"{min(v):.3f} - {max(v):.3f}"
 
 
 def _verdict(x, target, at_least: bool) -> str:
