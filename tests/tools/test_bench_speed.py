@@ -93,6 +93,20 @@ def test_vertex_peaks_compare_the_largest_counts_early_and_late():
     assert vertex_peaks({k: (1, 1) for k in range(299)}, 0) == (None, None)  # too short to say
 
 
+def test_the_long_runs_flatness_takes_out_a_host_that_slowed_between_its_windows():
+    """The same work a step, on a host twice as slow over the last 100 steps: the CPU's
+    ratio is 2, and 1 once the calibrations taken in both windows are applied; without
+    calibrations in both windows there is no calibrated figure."""
+    from setfleet.tools.bench.speed_report import LongRun
+
+    cpu = [0.01] * 199 + [0.02] * 101  # xs[i] is step i + 1
+    lr = LongRun(300, cpu, cpu, cpu, {}, 0, 0, {}, 5.0, 100.0, {100: 0.09, 150: 0.10, 200: 0.11, 200 + 50: 0.2, 299: 0.2})
+    ce, cl, cal = lr.calibrated_flat()
+    assert (ce, cl) == (0.10, 0.2) and cal == pytest.approx(1.0)
+    lr.calibs = {150: 0.1}
+    assert lr.calibrated_flat() == (None, None, None)
+
+
 def test_the_48_uav_town_is_the_issues_3_km_one():
     """Issue 13's 48 UAVs fly a 3 km town (paper-moving's 500 m tiled 6 x 6), not what
     the scaling rule of 3 UAVs a tile would give them (4 x 4)."""

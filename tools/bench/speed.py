@@ -291,9 +291,19 @@ def long_run(sc: Scenario, out: Path) -> LongRun:
         shutil.rmtree(out)
     out.mkdir(parents=True)
     marks: list[tuple[int, float, float]] = []
+    # The host's speed within both windows of the flatness target (steps 100-200, the last
+    # 100): a host that slows between them makes the CPU look less flat than the code is.
+    at = {k for k in (100, 150, 200, sc.steps - 100, sc.steps - 50, sc.steps - 1) if 0 < k < sc.steps} if sc.steps >= 300 else set()
+    calibs: dict[int, float] = {}
+    spent = [0.0, 0.0]  # wall and CPU of the calibrations, not the steps'
 
     def on_step(k: int) -> None:
-        marks.append((k, time.perf_counter(), time.process_time()))
+        marks.append((k, time.perf_counter() - spent[0], time.process_time() - spent[1]))
+        if k in at:
+            t, c = time.perf_counter(), time.process_time()
+            calibs[k] = calibrate(repeats=3)
+            spent[0] += time.perf_counter() - t
+            spent[1] += time.process_time() - c
 
     mapper = open_recording(sc, rrd=out / "recording.rrd", recording_id="bench-long", offline=True)
     try:
@@ -312,7 +322,7 @@ def long_run(sc: Scenario, out: Path) -> LongRun:
         n = max(1, round(per))
         phases["decode"] = [sum(t0["decode"][i:i + n]) for i in range(0, len(t0["decode"]), n)]
     return LongRun(sc.steps, wall, cpu, uav, phases, len(rep.violations), rep.checks, vertex_series(res.log_path), res.wall_s,
-                   resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+                   resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, calibs)
 
 
 def _uav_step_costs(timings: dict[str, list[float]]) -> list[float]:

@@ -96,6 +96,18 @@ class LongRun:
     vertices: dict[int, tuple[int, int]]
     wall_s: float
     rss_mb: float
+    calibs: dict[int, float] = field(default_factory=dict)  # step -> host calibration taken there
+
+    def calibrated_flat(self) -> tuple[float | None, float | None, float | None]:
+        """The host's calibration over steps 100-200 and over the last 100 (medians), and
+        the CPU's flatness ratio with the host's change between them taken out."""
+        early = [c for k, c in self.calibs.items() if 100 <= k <= 200]
+        late = [c for k, c in self.calibs.items() if k >= self.steps - 100]
+        _, _, ratio = flat_ratio(self.cpu, self.steps)
+        if not early or not late or ratio is None:
+            return None, None, None
+        ce, cl = statistics.median(early), statistics.median(late)
+        return ce, cl, ratio * ce / cl
 
 
 def _rows_scaling(runs: dict[str, list[Run]], scaled: dict[str, Scenario]) -> list[dict]:
@@ -364,6 +376,11 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
         L.append("")
         L.append(f"Wall {lr.wall_s:.1f} s ({lr.steps * 1.0 / lr.wall_s:.1f} steps/s), peak RSS {lr.rss_mb:.0f} MB, "
                  f"audit: {lr.checks} checks, {lr.violations} violations.")
+        ce, cl, cal = lr.calibrated_flat()
+        if cal is not None:
+            L.append(f"Host calibration during the run (taken between steps, outside their timings): {ce:.3f} over steps "
+                     f"100-200, {cl:.3f} over the last 100; the CPU's ratio times their ratio (the host's change taken out, as far as "
+                     f"a calibration of 0.4 s tells it: a reading, not the target): {cal:.2f}.")
 
     # -- audit --
     L.append("")
@@ -419,8 +436,10 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
                       fmt(big["rss_uav"], ".0f") + " MB", _verdict(big["rss_uav"], TARGET_RSS_UAV_MB, False), ""])
     if lr is not None:
         _, _, ratio = flat_ratio(lr.cpu, lr.steps)
+        ce, cl, _ = lr.calibrated_flat()
         trows.append([f"cost per step flat: last 100 steps <= {TARGET_FLAT_RATIO:g} x steps 100-200 (CPU)", fmt(ratio, ".2f"),
-                      _verdict(ratio, TARGET_FLAT_RATIO, False), ""])
+                      _verdict(ratio, TARGET_FLAT_RATIO, False), f"{ce:.3f} -> {cl:.3f}" if ce is not None else ""])
+
         for i, name in enumerate(("Zbar", "Z_j")):
             early, late = vertex_peaks(lr.vertices, i)
             trows.append([f"{name} vertices do not grow: largest in the last 100 steps <= {TARGET_FLAT_RATIO:g} x largest in steps 100-200",
