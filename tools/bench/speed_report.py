@@ -184,7 +184,7 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
         ])
     L.append(table(["scenario", "steps", "RTF (median)", "RTF range", "start-up to first step (s, supervisor)",
                     "command to first step (s)", "command total (s)", "in-process RTF", "processes / in-process wall",
-                    "CPU ms per step while stepping, processes / in-process", "calibration before the processes runs"], rows))
+                    "CPU ms per step while stepping, processes / in-process", "calibration before the processes' runs"], rows))
     L.append("")
     L.append("Start-up (supervisor) is summary.json's startup_s: from spawning the processes to the first fused sets. "
              "Command to first step adds the interpreter and imports of `setfleet run` (from the moment the bench "
@@ -438,8 +438,7 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
         _, _, ratio = flat_ratio(lr.cpu, lr.steps)
         ce, cl, _ = lr.calibrated_flat()
         trows.append([f"cost per step flat: last 100 steps <= {TARGET_FLAT_RATIO:g} x steps 100-200 (CPU)", fmt(ratio, ".2f"),
-                      _verdict(ratio, TARGET_FLAT_RATIO, False), f"{ce:.3f} -> {cl:.3f}" if ce is not None else ""])
-
+                      _verdict(ratio, TARGET_FLAT_RATIO, False), f"{ce:.3f} -> {cl:.3f} (in the two windows)" if ce is not None else ""])
         for i, name in enumerate(("Zbar", "Z_j")):
             early, late = vertex_peaks(lr.vertices, i)
             trows.append([f"{name} vertices do not grow: largest in the last 100 steps <= {TARGET_FLAT_RATIO:g} x largest in steps 100-200",
