@@ -195,12 +195,9 @@ def test_the_checks_catch_what_they_are_for():
 
 
 @pytest.mark.parametrize("folder", FOLDERS)
-def test_no_module_over_500_lines_but_the_known(folder):
-    """Files over 500 lines hold one thing each (the MPC planner, say); a new one is a
-    prompt to cut it at its seams."""
-    # The MPC planner is one algorithm; the quality bench is being reworked on main (over
-    # 500 lines there): to be cut at its seams once that work has landed.
-    known = {"agents/planners/mpc.py", "tools/bench/quality.py"}
+def test_no_module_over_500_lines(folder):
+    """A module over 500 lines holds more than one thing: a prompt to cut it at its
+    seams, as the quality bench was (runs, report, plots and its command line)."""
     big = [str(p.relative_to(ROOT)) for p in (ROOT / folder).rglob("*.py")
-           if len(p.read_text(encoding="utf-8").splitlines()) > 500 and str(p.relative_to(ROOT)) not in known]
+           if len(p.read_text(encoding="utf-8").splitlines()) > 500]
     assert not big, big

@@ -9,6 +9,7 @@ import math
 import pytest
 
 from setfleet.tools.bench import quality as BQ
+from setfleet.tools.bench import quality_runs as QR
 from setfleet.protocol.scenario import PLANNERS, from_dict, load_scenario
 
 SWATH = 2 * 100 * math.tan(math.pi / 8)  # 82.8 m: the paper's camera at 100 m
@@ -18,66 +19,66 @@ SWATH = 2 * 100 * math.tan(math.pi / 8)  # 82.8 m: the paper's camera at 100 m
 
 def test_coverage_bound_is_free_area_over_the_fleet_sweep_rate():
     sc = load_scenario("paper-static")
-    assert BQ.coverage_bound(sc) == pytest.approx(sc.free_space.area / (3 * 15 * SWATH), rel=1e-6)
-    assert BQ.coverage_bound(sc) == pytest.approx(59.6, abs=0.05)  # issue 11
+    assert QR.coverage_bound(sc) == pytest.approx(sc.free_space.area / (3 * 15 * SWATH), rel=1e-6)
+    assert QR.coverage_bound(sc) == pytest.approx(59.6, abs=0.05)  # issue 11
 
 
 @pytest.mark.parametrize("uavs, vt, issue_s", [(3, 5.0, 158), (4, 5.0, 86), (3, 4.0, 122), (4, 4.0, 75)])
 def test_rate_bound_reproduces_the_issue_on_the_bare_square(uavs, vt, issue_s):
     S = uavs * 15 * SWATH
-    assert BQ.rate_bound_s(500 * 500, S, vt, 500.0) == pytest.approx(issue_s, abs=1.0)
+    assert QR.rate_bound_s(500 * 500, S, vt, 500.0) == pytest.approx(issue_s, abs=1.0)
 
 
 def test_rate_bound_of_the_scenarios():
-    b = BQ.bounds_of(load_scenario("bare-square"))  # 4 UAVs, 4 m/s, no building
+    b = QR.bounds_of(load_scenario("bare-square"))  # 4 UAVs, 4 m/s, no building
     assert b["rate"] == pytest.approx(75, abs=1.0) and b["free_area"] == 250_000 and b["lcut"] == 500
     # more than the coverage bound (targets regrow Zbar), which it equals with static targets
     assert b["rate"] > b["coverage"]
-    st = BQ.bounds_of(load_scenario("paper-static"))
+    st = QR.bounds_of(load_scenario("paper-static"))
     assert st["rate"] == pytest.approx(st["coverage"], rel=1e-9)
     # infeasible: the front the fleet would have to hold outgrows what it clears
-    assert BQ.rate_bound_s(250_000, 3 * 15 * SWATH, 8.0, 500.0) is None
+    assert QR.rate_bound_s(250_000, 3 * 15 * SWATH, 8.0, 500.0) is None
     fast = from_dict({"targets": {"max_speed_mps": 8.0}, "uavs": {"count": 3}})
-    assert BQ.bounds_of(fast)["rate"] is None
+    assert QR.bounds_of(fast)["rate"] is None
     # the issue's sustainable front for 3 UAVs at 5 m/s: ~373 m, a corner region of ~45,000 m2
-    pm = BQ.bounds_of(load_scenario("paper-moving"))
+    pm = QR.bounds_of(load_scenario("paper-moving"))
     assert pm["sweep_front_m"] == pytest.approx(373, abs=1) and pm["sustain_area"] == pytest.approx(44_000, rel=0.03)
 
 
 # --- scenarios, seeds, planners -------------------------------------------------------------
 
 def test_scenarios_steps_seeds_and_variants():
-    doc = BQ.scenario_doc("paper-moving", "lawnmower", 1)
+    doc = QR.scenario_doc("paper-moving", "lawnmower", 1)
     assert doc["steps"] == 300 and doc["targets"]["positions"] == load_scenario("paper-moving").data["targets"]["positions"]
-    assert "positions" not in BQ.scenario_doc("paper-moving", "lawnmower", 2)["targets"]
-    assert BQ.scenario_doc("paper-moving", "lawnmower", 2, keep_positions=True)["targets"]["positions"]
-    assert BQ.scenario_doc("paper-static", "lawnmower", 1)["steps"] == 150
-    assert BQ.scenario_doc("paper-moving-4", "lawnmower", 1)["steps"] == 400
-    assert BQ.scenario_doc("bare-square", "lawnmower", 3)["steps"] == 400
-    ring = BQ.scenario_for("paper-moving-ring300", "lawnmower", 1)
+    assert "positions" not in QR.scenario_doc("paper-moving", "lawnmower", 2)["targets"]
+    assert QR.scenario_doc("paper-moving", "lawnmower", 2, keep_positions=True)["targets"]["positions"]
+    assert QR.scenario_doc("paper-static", "lawnmower", 1)["steps"] == 150
+    assert QR.scenario_doc("paper-moving-4", "lawnmower", 1)["steps"] == 400
+    assert QR.scenario_doc("bare-square", "lawnmower", 3)["steps"] == 400
+    ring = QR.scenario_for("paper-moving-ring300", "lawnmower", 1)
     assert (ring.comms.graph, ring.comms.range_m, ring.name, ring.steps) == ("ring", 300.0, "paper-moving-ring300", 300)
-    drop = BQ.scenario_for("paper-moving-drop40", "lawnmower", 2)
+    drop = QR.scenario_for("paper-moving-drop40", "lawnmower", 2)
     assert drop.faults.drop_probability == 0.4 and drop.seed == 2
-    bdrop, bring = BQ.scenario_for("bare-square-drop40", "sweep", 1), BQ.scenario_for("bare-square-ring300", "sweep", 1)
+    bdrop, bring = QR.scenario_for("bare-square-drop40", "sweep", 1), QR.scenario_for("bare-square-ring300", "sweep", 1)
     assert (bdrop.faults.drop_probability, bdrop.steps, bdrop.uavs.count) == (0.4, 400, 4)
     assert (bring.comms.graph, bring.comms.range_m, bring.steps, bring.faults.drop_probability) == ("ring", 300.0, 400, 0.0)
-    s1, s2 = BQ.scenario_for("town-s2", "lawnmower", 1), BQ.scenario_for("town-s2", "lawnmower", 2)
+    s1, s2 = QR.scenario_for("town-s2", "lawnmower", 1), QR.scenario_for("town-s2", "lawnmower", 2)
     assert s1.obstacles == s2.obstacles and s1.targets.positions != s2.targets.positions and s1.steps == 150
-    assert BQ.scenario_for("town-m1", "lawnmower", 1).steps == 300
-    assert BQ.known_scenario("town-m12") and not BQ.known_scenario("town-x1")
+    assert QR.scenario_for("town-m1", "lawnmower", 1).steps == 300
+    assert QR.known_scenario("town-m12") and not QR.known_scenario("town-x1")
 
 
 def test_planners_come_from_the_registry():
-    kinds = BQ.planner_kinds()
+    kinds = QR.planner_kinds()
     assert set(PLANNERS) <= set(kinds)
     if "mpc-paper" in PLANNERS:
         assert "mpc-dmax" not in kinds  # the bench's pseudo-planners are gone
     else:
         assert {"mpc-paper", "mpc-dmax"} <= set(kinds)
-        sc = BQ.scenario_for("paper-static", "mpc-paper", 1)
+        sc = QR.scenario_for("paper-static", "mpc-paper", 1)
         assert (sc.planner.kind, sc.planner.criterion) == ("mpc", "paper")
     for k in PLANNERS:
-        assert BQ.scenario_for("paper-static", k, 1).planner.kind == k
+        assert QR.scenario_for("paper-static", k, 1).planner.kind == k
 
 
 # --- figures of real runs ------------------------------------------------------------------
@@ -92,10 +93,10 @@ def _tiny(**targets) -> dict:
 
 def test_zbar_empty_is_found_and_stays_empty_with_static_targets():
     sc = from_dict(_tiny())
-    r = BQ.run_scenario(sc, "tiny", "straight", 1, want_figures=True)
+    r = QR.run_scenario(sc, "tiny", "straight", 1, want_figures=True)
     assert r.violations == 0 and r.checks > 0
     assert r.zbar_empty == 0 and r.zbar_below == 0 and r.zbar_1pct == 0 and r.all_detected == 0
-    assert all(a is not None and a <= BQ.EMPTY_M2 for a in r.zbar_max)
+    assert all(a is not None and a <= QR.EMPTY_M2 for a in r.zbar_max)
     assert r.cleared_held == pytest.approx(3600, abs=1)
     assert sorted(r.trajectories["uavs"]) == [0] and len(r.trajectories["uavs"][0]) == 4
     assert r.plan_calls == 4  # one per UAV step, timed though StraightPlanner is not MpcPlanner
@@ -103,18 +104,18 @@ def test_zbar_empty_is_found_and_stays_empty_with_static_targets():
 
 def test_empty_steps_count_only_a_zbar_that_stays_empty():
     # a dip below 1 m2 that grows back (a sliver of moving targets) is not "empty"
-    assert BQ.empty_steps([5000.0, 0.24, 128.0, 308.0], [1, 1, 1, 1]) == (None, 1, None)
-    assert BQ.empty_steps([5000.0, 0.5, 0.0, 0.0], [2, 1, 0, 0]) == (1, 1, 2)
-    assert BQ.empty_steps([5000.0, 0.5, 3.0, 0.5], [1, 1, 1, 1]) == (3, 1, None)
-    assert BQ.empty_steps([None, 0.0], [0, 0]) == (1, 1, 1)  # a step without fused sets is not empty
+    assert QR.empty_steps([5000.0, 0.24, 128.0, 308.0], [1, 1, 1, 1]) == (None, 1, None)
+    assert QR.empty_steps([5000.0, 0.5, 0.0, 0.0], [2, 1, 0, 0]) == (1, 1, 2)
+    assert QR.empty_steps([5000.0, 0.5, 3.0, 0.5], [1, 1, 1, 1]) == (3, 1, None)
+    assert QR.empty_steps([None, 0.0], [0, 0]) == (1, 1, 1)  # a step without fused sets is not empty
 
 
 def test_moving_targets_once_zbar_is_the_empty_set_it_stays_empty():
     # The first footprint covers the whole square (but for what the FoV's erosion may
     # leave along the edges); the UAV then flies off.
-    r = BQ.run_scenario(from_dict(_tiny(max_speed_mps=2.0)), "tiny", "straight", 1)
-    assert r.violations == 0 and r.zbar_below == 0 and r.zbar_max[0] <= BQ.EMPTY_M2
-    assert (r.zbar_empty, r.zbar_below, r.zbar_zero) == BQ.empty_steps(r.zbar_max, [int(a > 0) for a in r.zbar_max])
+    r = QR.run_scenario(from_dict(_tiny(max_speed_mps=2.0)), "tiny", "straight", 1)
+    assert r.violations == 0 and r.zbar_below == 0 and r.zbar_max[0] <= QR.EMPTY_M2
+    assert (r.zbar_empty, r.zbar_below, r.zbar_zero) == QR.empty_steps(r.zbar_max, [int(a > 0) for a in r.zbar_max])
     if r.zbar_zero is not None:  # the prediction of an empty set is empty
         assert all(a == 0 for a in r.zbar_max[r.zbar_zero:]) and r.zbar_empty <= r.zbar_zero
 
@@ -122,17 +123,17 @@ def test_moving_targets_once_zbar_is_the_empty_set_it_stays_empty():
 def test_zbar_not_empty_is_reported_never():
     doc = _tiny()
     doc["area"]["bounds"] = [0.0, 0.0, 300.0, 300.0]
-    r = BQ.run_scenario(from_dict(doc), "tiny", "straight", 1)
+    r = QR.run_scenario(from_dict(doc), "tiny", "straight", 1)
     assert r.zbar_empty is None and r.zbar_below is None and r.zbar_zero is None and min(r.zbar_max) > 1000
 
 
 def test_timed_plans_counts_each_call_once_and_restores_the_class():
     from setfleet.agents.planners import make_planner
 
-    sc = BQ.scenario_for("paper-static", "lawnmower", 1, steps=3)
+    sc = QR.scenario_for("paper-static", "lawnmower", 1, steps=3)
     cls = type(make_planner(sc, 0))
     before = cls.__dict__.get("plan")
-    r = BQ.run_scenario(sc, "paper-static", "lawnmower", 1)
+    r = QR.run_scenario(sc, "paper-static", "lawnmower", 1)
     assert r.plan_calls == 3 * 3 and len(r.plan_cpu) == 9
     assert cls.__dict__.get("plan") is before
 
@@ -174,10 +175,10 @@ def test_approximation_overhead_of_the_disk_polygon():
 
     sc = load_scenario("bare-square")  # targets at 4 m/s: reach 4 m a step
     z = box(100, 100, 200, 200)
-    a = BQ.approximation_overhead(sc, [z])
+    a = QR.approximation_overhead(sc, [z])
     exact = 4 * 100 * 4 + math.pi * 16
     assert a["sets"] == 1 and a["front_m"] == pytest.approx(exact / 4, rel=1e-3)
     # the circumscribed polygon grows the set a little more than the exact dilation, never less
     assert 1.0 < a["disk_factor"] < 1.05 and a["simplify_factor"] == 0.0
     assert a["effective_speed_mps"] == pytest.approx(4.0 * a["total_factor"])
-    assert BQ.approximation_overhead(load_scenario("paper-static"), [z]) is None
+    assert QR.approximation_overhead(load_scenario("paper-static"), [z]) is None

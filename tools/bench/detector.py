@@ -58,7 +58,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from setfleet.protocol.scenario import ScenarioError, load_scenario, with_overrides
-from setfleet.tools.bench.quality import ZBAR_FRACTION  # "Zbar at 1 %" of the free space, as there
+from setfleet.tools.bench.quality_runs import ZBAR_FRACTION  # "Zbar at 1 %" of the free space, as there
 from setfleet.tools.bench.stats import fmt, table
 
 SOUND_SCENARIOS = ("paper-static", "paper-moving", "bare-square")
