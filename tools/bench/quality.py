@@ -108,7 +108,6 @@ UAVs 0 and 1 at a step of paper-static, UAV 2 held at its choice). ``bench.json`
 the rows, the bounds, the speed, the targets and every run's figures.
 """
 
-
 from __future__ import annotations
 
 import argparse

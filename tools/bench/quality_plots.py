@@ -11,6 +11,7 @@ import numpy as np
 from setfleet.tools.bench.quality_report import med, order
 from setfleet.tools.bench.quality_runs import BUILTINS, SNAPSHOT_TRAIL, ZBAR_FRACTION, RunResult, scenario_for
 
+
 def _draw_map(ax, sc):
     for o in sc.obstacles:
         x, y = o.footprint.exterior.xy

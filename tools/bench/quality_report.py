@@ -8,6 +8,7 @@ import statistics
 
 from setfleet.tools.bench.quality_runs import SPEED_SCENARIOS, VARIANTS, RunResult, ms, planner_kinds, quantile
 
+
 def _median_steps(values: list[int | None]) -> tuple[float | None, int]:
     """Median with "never" counted as later than everything; None when the median is never."""
     reached = sum(v is not None for v in values)

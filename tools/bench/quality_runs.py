@@ -16,7 +16,6 @@ from pathlib import Path
 
 import numpy as np
 
-
 BUILTINS = ("paper-static", "paper-moving", "paper-moving-4", "bare-square")
 VARIANTS = {  # name -> (base, changes to its document)
     "paper-moving-ring300": ("paper-moving", {"comms": {"graph": "ring", "range_m": 300.0}}),
