@@ -15,11 +15,8 @@ import time
 from collections import defaultdict
 from contextlib import contextmanager
 
-from setfleet.agents import estimator as E
+from setfleet.agents import estimator as E, geometry as G, holes as H
 from setfleet.agents.dynamics import Pose, step
-from setfleet.agents import geometry as G
-from setfleet.agents import holes as H
-from setfleet.agents.geometry import EMPTY
 from setfleet.agents.model import derive
 from setfleet.agents.planners import make_planner
 from setfleet.agents.planners.base import Guarded, Neighbour, PlanContext
@@ -101,6 +98,7 @@ class UavActor(Actor):
         self.late: dict[int, list[Estimate]] = defaultdict(list)  # fuse step -> delayed estimates
         self.known: dict[int, Neighbour] = {}  # last delivered pose and plan per neighbour
         self.plan: tuple[tuple[float, float], ...] = ()
+        self.flags = 0  # the planners' flags for the fleet: this UAV's and every one heard (Estimate.flags)
         self.fov = None
         self.resyncs = 0
         self.resync_lead = 2  # steps ahead of the fleet to rejoin at; doubles on a miss
@@ -199,7 +197,7 @@ class UavActor(Actor):
             self.waiting_for = set(self.neighbours)
             self.local = self.sets
             self.wire = H.fill(self.local, self.holes)
-            self.fov = EMPTY
+            self.fov = G.EMPTY
             out.publish(keys.estimate(self.uav), self._estimate(Estimate, self._share()).encode())
             self._waiting_since = time.perf_counter()
             self.phase = "neighbours"
@@ -359,7 +357,7 @@ class UavActor(Actor):
             if sets.tentative is not None:
                 extra["tentative"] = dict(sets.tentative)
                 extra["proven_false"] = tuple(sorted(sets.proven_false))
-        return cls(self.k, self.uav, p.x, p.y, p.heading, dict(sets.targets), sets.undetected, self.plan, **extra)
+        return cls(self.k, self.uav, p.x, p.y, p.heading, dict(sets.targets), sets.undetected, self.plan, flags=self.flags, **extra)
 
     def _sets_of(self, msg: Estimate) -> E.SetEstimate:
         """A neighbour's sets as this UAV's estimator takes them. Without layers (or with
@@ -443,10 +441,11 @@ class UavActor(Actor):
                 fused = E.fold(fused, self.scenario.planner.alpha, self.fold_m2, self.fold_early_m2)
             fused = E.bound_complexity(fused, self.max_vertices, SIMPLIFY_TOL_M, self.max_target_vertices, self.layer_scale)
             fused = H.restore(fused, self.holes, layers=self.motion.reach_m == 0)
-        ctx = PlanContext(self.uav, k, self.pose, fused, tuple(self.known[j] for j in sorted(self.known)), self.scenario, self.sensor)
+        ctx = PlanContext(self.uav, k, self.pose, fused, tuple(self.known[j] for j in sorted(self.known)), self.scenario, self.sensor, self.flags)
         with self._timed("plan"):
             plan = self.planner.plan(ctx)
         self.plan = plan.positions
+        self.flags |= plan.flags
         phi = E.phi(fused, self.scenario.planner.alpha)
         last, halts = k == self.scenario.steps - 1, self.kill_at == k + 1
         if not (last or halts):
@@ -494,6 +493,7 @@ class UavActor(Actor):
         self._publish_state(out)
 
     def _remember(self, msg: Estimate) -> None:
+        self.flags |= msg.flags
         prev = self.known.get(msg.uav)
         if prev is None or prev.step <= msg.step:
             self.known[msg.uav] = Neighbour(msg.uav, Pose(msg.x, msg.y, msg.heading), msg.plan, msg.step)

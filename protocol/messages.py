@@ -189,6 +189,9 @@ def _targets_from(v: Any, strict: bool, cuts: bool) -> dict[int, BaseGeometry | 
     return out
 
 
+MAX_FLAGS = 2**32 - 1  # Estimate.flags: 32 bits (a uint32 on the wire)
+
+
 @dataclass(frozen=True)
 class Estimate(Message):
     """A UAV's local sets k|k, for its neighbours: protobuf with WKB sets on the wire."""
@@ -218,6 +221,11 @@ class Estimate(Message):
     # The digest of the base the sender's cuts are taken from (wire.base_digest); sent by
     # every UAV of a perfect detector, so that a neighbour knows whether it holds it.
     base: bytes | None = None
+    # Bits that planners raise for the whole fleet: each UAV sends the OR of its own
+    # planner's and of every one it has heard, so that what one UAV saw reaches every UAV
+    # within a few steps and the fleet can act on it together (the sweep's bit 1: links
+    # that lose many estimates, agents/planners/racetrack.py). Absent on the wire when 0.
+    flags: int = 0
 
     @property
     def detected(self) -> list[int]:
@@ -239,6 +247,7 @@ class Estimate(Message):
             **({"undetected_cut": encode_set(self.undetected.region)} if isinstance(self.undetected, Cut)
                else {"undetected": encode_set(self.undetected)}),
             "plan": [list(p) for p in self.plan],
+            **({"flags": self.flags} if self.flags else {}),
         }
 
     def to_json(self) -> dict:
@@ -265,6 +274,7 @@ class Estimate(Message):
             undetected=(Cut(decode_set(d["undetected_cut"], "undetected_cut", strict)) if cuts and "undetected_cut" in d
                         else decode_set(_get(d, "undetected", ""), "undetected", strict)),
             plan=_points(d.get("plan", []), "plan"),
+            flags=_int(d.get("flags", 0), "flags", MAX_FLAGS),
         )
 
     @classmethod

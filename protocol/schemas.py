@@ -70,6 +70,7 @@ _ESTIMATE_PROPS = {
     },
     "undetected": _SET,
     "plan": _POINTS,
+    "flags": {"type": "integer", "minimum": 0, "maximum": 2**32 - 1},
 }
 _ESTIMATE_REQUIRED = ["step", "uav", "x", "y", "heading", "detected", "targets", "undetected"]
 # The optional fields of an imperfect detector (issue 12). A log whose scenario has one

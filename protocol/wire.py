@@ -30,6 +30,7 @@ the envelope, and any GIS library (GEOS, GDAL, PostGIS) the sets. As a .proto fi
       optional TentativeList tentative = 10; // with sensor.false_alarm_rate > 0
       optional IdList refuted = 11;          // with sensor.false_alarm_rate > 0
       optional bytes base = 13;              // digest of the sender's base (shared bases)
+      optional uint32 flags = 14;            // bits planners raise for the fleet (OR)
     }
 
 The fields are those of the JSON estimate (``detected`` is the ids of ``targets``),
@@ -115,6 +116,7 @@ _MESSAGES = [
         ("plan", 8, _REP, _MSG, "Point"), ("layers", 9, _OPT, _MSG, "Layers"),
         ("tentative", 10, _OPT, _MSG, "TentativeList"), ("refuted", 11, _OPT, _MSG, "IdList"),
         ("undetected_cut_wkb", 12, _OPT, _BYTES, None), ("base", 13, _OPT, _BYTES, None),
+        ("flags", 14, _OPT, _U32, None),
     ]),
 ]
 
@@ -162,6 +164,8 @@ def pack(msg) -> bytes:
         p.undetected_wkb = wkb[0]
     if base is not None:
         p.base = base
+    if msg.flags:
+        p.flags = msg.flags
     for (j, z), b in zip(targets, wkb[1:]):
         if isinstance(z, Cut):
             p.targets.add(id=j, cut_wkb=b)
@@ -268,4 +272,5 @@ def unpack(payload: bytes) -> dict:
         tentative=tentative,
         proven_false=proven,
         base=p.base if p.HasField("base") else None,
+        flags=p.flags,
     )

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from setfleet.agents.dynamics import Pose, step
 from setfleet.agents.estimator import SetEstimate
 from setfleet.agents.model import UavModel, derive
+from setfleet.protocol.messages import MAX_FLAGS
 from setfleet.protocol.scenario import Scenario
 from setfleet.world.sensor import SensorModel
 
@@ -39,12 +40,16 @@ class PlanContext:
     neighbours: tuple[Neighbour, ...]
     scenario: Scenario = field(repr=False)
     sensor: SensorModel = field(repr=False)
+    # The fleet's flags as this UAV knows them: its planner's and every one it has heard
+    # (Estimate.flags), the same on every UAV a few steps after one raised them.
+    flags: int = 0
 
 
 @dataclass(frozen=True)
 class Plan:
     turns: tuple[float, ...]  # heading changes for k+1, ..., k+h
     positions: tuple[tuple[float, float], ...]  # where they take the UAV
+    flags: int = 0  # bits to raise for the whole fleet (Estimate.flags): raised, they stay
 
 
 def rollout(pose: Pose, turns: tuple[float, ...], scenario: Scenario) -> Plan:
@@ -94,6 +99,8 @@ class Guarded:
                 raise ValueError(f"a plan needs finite turns, got {plan.turns!r}")
             if not all(len(p) == 2 and all(isinstance(c, numbers.Real) and math.isfinite(c) for c in p) for p in plan.positions):
                 raise ValueError("a plan's positions are finite (x, y) pairs")  # the UAV announces them
+            if isinstance(plan.flags, bool) or not isinstance(plan.flags, int) or not 0 <= plan.flags <= MAX_FLAGS:
+                raise ValueError(f"a plan's flags are an integer in [0, 2**32), got {plan.flags!r}")
             return plan
         except Exception as exc:  # a planner's bug, whatever it is: see the class
             self.errors += 1

@@ -47,6 +47,7 @@ SAMPLES = [
     estimate(Fused, targets={}, undetected=MultiPolygon(), phi=0.0, fov=MultiPolygon(), plan=()),
     Truth(7, 7.0, ((0, 1.0, 2.0), (1, 3.0, 4.0)), ((0, 5.0, 6.0, 100.0, 0.5),)),
     Truth(0, 0.0, (), ()),
+    estimate(Fused, phi=1.0, links=(Link(0, "dropped"),), flags=3),
 ]
 
 
@@ -59,7 +60,7 @@ def test_round_trip(msg):
     back = type(msg).decode(msg.encode())
     assert type(back) is type(msg)
     if isinstance(msg, Estimate):
-        for f in ("step", "uav", "x", "y", "heading", "plan"):
+        for f in ("step", "uav", "x", "y", "heading", "plan", "flags"):
             assert getattr(back, f) == getattr(msg, f)
         assert _same_sets(back.targets, msg.targets)
         assert back.undetected.equals(msg.undetected) or (back.undetected.is_empty and msg.undetected.is_empty)

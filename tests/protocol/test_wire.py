@@ -67,6 +67,20 @@ def test_round_trip_is_exact_and_byte_stable(msg):
     assert Estimate.decode(Estimate.from_json(msg.to_json()).encode()).to_json() == msg.to_json()
 
 
+def test_the_fleet_flags_travel_in_both_forms_and_only_when_raised():
+    for form in (lambda m: Estimate.decode(m.encode()), lambda m: Estimate.from_json(m.to_json())):
+        assert form(estimate(flags=5)).flags == 5 and form(estimate(flags=2**32 - 1)).flags == 2**32 - 1
+        assert form(estimate()).flags == 0
+    # None raised: the message is byte for byte what it was before the field.
+    assert not PB["Estimate"].FromString(estimate().encode()).HasField("flags")
+    assert "flags" not in estimate().to_json()
+    for bad in (-1, 2.5, "4", True, 2**32, None):
+        d = estimate().to_json()
+        d["flags"] = bad
+        with pytest.raises(ProtocolError, match="flags"):
+            Estimate.from_json(d)
+
+
 def test_absent_and_empty_detector_fields_stay_apart():
     assert Estimate.decode(estimate().encode()).tentative is None
     back = Estimate.decode(estimate(tentative={}, proven_false=()).encode())
