@@ -39,8 +39,10 @@ The tight loop and the long loop
     held up to 4.2 m/s and lost the front from 4.4 m/s, where the long loop still
     empties Zbar; paper-moving-4 (5 m/s) flies the long loop. It is flown only while it
     pays, too (:meth:`_tight_now`): not while the front stands still. Where many links
-    drop (40 %) it loses the front that the long loop holds more often than not, and no
-    UAV can tell that alone in time (:meth:`_tight_now`).
+    drop (40 %) it loses the front that the long loop holds more often than not: a fleet
+    that lost many estimates in its first steps flies the long loop from ``AGREE_STEP``
+    on, every UAV at that step, on a flag they all pass on (``flags`` in the
+    estimate, :meth:`_tight_now`).
 """
 
 from __future__ import annotations
@@ -57,6 +59,10 @@ LANE_OVERLAP_M = 1.5  # a racetrack's footprints reach this far into the next la
 FRONT_BACK_M = 12.0  # a straight's lowest sample sees this far behind the front
 STRAIGHT_M = 30.0  # the long loop's up straights climb this far past their first sample (the tight loop's: 0)
 TIGHT_SLACK_M = 2.0  # the tight loop is flown where a footprint's depth covers its climb and regrowth with this to spare
+LOSSY_FLAG = 1  # the bit of Estimate.flags for "links lose many estimates" (:meth:`_tight_now`):
+LOSSY_STEPS = 6  # a UAV raises it at this step if, over the steps 1 to this one,
+LOSSY_SHARE = 0.35  # at least this share of the estimates it expected of the UAVs it hears came late;
+AGREE_STEP = 10  # a fleet that knows of it flies the long loop from this step on
 STUCK_STEPS = 40  # ... and the front's highest of the last this many steps beats that of the ones before
 TOP_MARGIN_M = 5.0  # at the far edge the racetrack rides this far past the last footprint
 TRACK_LOOKAHEAD_M = 20.0  # pure pursuit on a racetrack's straight
@@ -101,6 +107,8 @@ class Racetrack:
         self.tight = vt > 0 and vt * (2 * k + 2) * self.period <= 2 * self.half_along - 2 * self.step_m - TIGHT_SLACK_M
         self.fronts: dict[int, float] = {}  # step -> the front ridden then, over the last 2 STUCK_STEPS
         self.front_moves = True  # the front rose over the last STUCK_STEPS (:meth:`_note_front`)
+        self.lossy = False  # the fleet raised LOSSY_FLAG, and it is AGREE_STEP (:meth:`_tight_now`)
+        self.expected = self.missed = 0  # this UAV's neighbours' estimates over steps 1 to LOSSY_STEPS, and those late
 
     def _front(self, zbar: np.ndarray, ctx: PlanContext) -> float | None:
         """The fleet's front: the lowest v of Zbar anywhere, None once this lane is
@@ -186,27 +194,45 @@ class Racetrack:
         return turn_towards(pose, *self.to_world(self.down_u, min(pv, v_top) - TRACK_LOOKAHEAD_M))
 
     def _tight_now(self) -> bool:
-        """The tight loop where it holds (``tight``), and while the front moves on.
+        """The tight loop where it holds (``tight``), while the front moves on, and not
+        on a graph the fleet knows to be lossy.
 
         A front pinned beside a building (town-m1) is held a little lower by the tight
         loop than by the long one, whose straights see further past it: time-mean Zbar
         over steps 100-300 3-7 % higher on seeds 1 and 3. So the long loop is flown
         while the front stands still.
 
-        Not on the links: the tight loop has less margin to win back a loop that a late
-        estimate put a step out. On bare-square it empties Zbar at step 192-212 with 1 to
-        30 % of the links dropped (seeds 1-3, ``PLAN_AHEAD_STEPS`` 5), where the long loop
-        takes 228-229; with 40 % the long loop holds more (Phi over steps 100-300 lower on
-        6 of seeds 1-8). Yet a UAV must not choose its loop from the estimates it
-        missed: its neighbours missed others, and a lane that changes loops alone falls
-        out of step with its neighbours for good. Measured: the long loop for 20 steps after each late
-        estimate, with 5 and 10 % drops, 290-363 or never; from the first late estimate
-        on, 290-293, and never with 1 %; every UAV deciding at step 60 from the share of
-        late estimates, with 40 % drops, never (the switch itself lost the front); the
-        long loop until step 60, then the tight one where the links held: 218 without
-        drops, which gives back most of the gain.
+        The links: the tight loop has less margin to win back a loop that a late
+        estimate put a step out. With 40 % of the links dropped it loses the front that
+        the long loop holds: on bare-square, 10 seeds, the tight loop throughout 0.87 x
+        the lawnmower's Phi (Zbar empty on 3), the long loop from the first step 0.53 x
+        (9 of 10), every UAV changing to it at step 10 0.56 x. Without drops the tight
+        loop empties Zbar at step 192, the long one at 227. But the UAVs must change
+        together: a lane that changes loops alone falls out of step with its neighbours
+        for good, and each UAV misses estimates of its own (measured: a UAV flying the
+        long loop for 20 steps after each estimate it missed, with 5 and 10 % drops,
+        emptied Zbar at 290-363 or never; every UAV deciding alone at step 60 from its
+        share of late estimates, never). So the fleet changes at one step,
+        ``AGREE_STEP``, on a flag that every UAV passes on (``LOSSY_FLAG`` in the
+        estimate's ``flags``): a UAV raises it at step ``LOSSY_STEPS`` if it found
+        ``LOSSY_SHARE`` of the estimates it expected late, and a flag of that step has 4
+        steps to reach every UAV, over every path of the graph. The share, not any miss:
+        up to 30 % drops the tight loop still empties the bare square at 193-212, where
+        the long loop takes 225-229 (flying the long loop on any miss by step 5, 10 and
+        20 % drops: 224-226 against 192-193, Phi up to 24 % higher). With 4 UAVs a UAV hears
+        18 estimates by step 6; at 40 % drops it finds 7 of them late (35 %) about 2
+        times in 3, and at least one UAV of 4 does 98 times in 100; at 20 % about 1 in
+        20 does, and one of 4 about 1 in 5 (which then costs the long loop, no more); at
+        30 % one of 4 does 3 times in 4, where the tight loop would have done better.
+        Measured on bare-square, 40 % drops, 10 seeds: the flag on all 10, Phi over
+        steps 100-300 132,394 m2 by the median, 0.56 x the lawnmower's, Zbar empty on 6;
+        10 % drops, 5 seeds: no flag; 30 %: on 4 of 5, Zbar empty at 225-314 where the
+        tight loop took 193-212 (docs/quality/README.md, *A loop the fleet changes
+        together*). Flying the long loop until ``AGREE_STEP`` instead, and the tight
+        one after where no flag is known, gave a Phi 4 % lower and Zbar empty on 9 of 10
+        seeds, but without drops it emptied the bare square at 209, past issue 11's 200.
         """
-        return self.tight and self.front_moves
+        return self.tight and self.front_moves and not self.lossy
 
     def _ride_ahead(self, pose: Pose, turn: float, front: float) -> list[float]:
         """The racetrack's turns after ``turn``, up to ``PLAN_AHEAD_STEPS`` in all, with
@@ -222,9 +248,23 @@ class Racetrack:
         self.phase, self.phase_step = saved
         return turns
 
-    def _note_front(self, step_: int, front: float | None) -> None:
-        """The front ridden at ``step_`` (None: none), and whether the front moves, for
-        :meth:`_tight_now`: once a step, not at each of the racetrack's steps ahead."""
+    def _note_links(self, ctx: PlanContext) -> int:
+        """The flags this UAV raises for the fleet: ``LOSSY_FLAG`` at step ``LOSSY_STEPS``
+        if it found ``LOSSY_SHARE`` of the estimates it expected late (:meth:`_tight_now`).
+        Only where the tight loop is flown: elsewhere the loop does not depend on it."""
+        if not self.tight or not 1 <= ctx.step <= LOSSY_STEPS:
+            return 0
+        heard = [n for n in ctx.neighbours if n.uav != self.uav and ctx.step - n.step <= STALE_STEPS]
+        self.expected += len(heard)
+        self.missed += sum(n.step < ctx.step for n in heard)
+        lossy = ctx.step == LOSSY_STEPS and self.expected > 0 and self.missed >= LOSSY_SHARE * self.expected
+        return LOSSY_FLAG if lossy else 0
+
+    def _note_front(self, step_: int, front: float | None, flags: int = 0) -> None:
+        """The front ridden at ``step_`` (None: none), whether the front moves, and whether
+        the fleet knows its links to be lossy (``flags``), for :meth:`_tight_now`: once a
+        step, not at each of the racetrack's steps ahead."""
+        self.lossy = step_ >= AGREE_STEP and bool(flags & LOSSY_FLAG)
         self.fronts = {k: f for k, f in self.fronts.items() if k > step_ - 2 * STUCK_STEPS}
         if front is not None:
             self.fronts[step_] = front

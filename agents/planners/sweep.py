@@ -66,6 +66,7 @@ stays exact and outer.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -323,7 +324,7 @@ class SweepPlanner(Racetrack, Planner):
                 turn = turn_towards(ctx.pose, *goal)
         if self.moving:
             front = self._front(zbar, ctx) if turn is None else None
-            self._note_front(ctx.step, front)
+            self._note_front(ctx.step, front, ctx.flags)
             if front is not None:
                 self.mode = "front"
                 turn = self._ride(ctx.pose, front)
@@ -340,6 +341,6 @@ class SweepPlanner(Racetrack, Planner):
                 self.goal, gx, gy = mine
                 turn = turn_towards(ctx.pose, gx, gy)
         self.last = {"mode": self.mode, "pass": self.pass_index, "goal": self.goal, "tracking": self.tracking, "front": front}
-        if self.mode == "front":
-            return rollout(ctx.pose, (turn, *self._ride_ahead(ctx.pose, turn, front)), self.scenario)
-        return rollout(ctx.pose, (turn,), self.scenario)
+        ahead = self._ride_ahead(ctx.pose, turn, front) if self.mode == "front" else []
+        plan = rollout(ctx.pose, (turn, *ahead), self.scenario)
+        return dataclasses.replace(plan, flags=self._note_links(ctx)) if self.moving else plan

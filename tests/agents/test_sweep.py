@@ -7,6 +7,7 @@ logs: no mocks, no wall-clock figures (``setfleet bench quality`` measures those
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 
 import numpy as np
@@ -21,6 +22,7 @@ from setfleet.agents.planners.base import Neighbour, PlanContext
 from setfleet.agents.planners.racetrack import PLAN_AHEAD_STEPS
 from setfleet.agents.planners.sweep import SweepPlanner
 from setfleet.tools.runlog.audit import audit
+from setfleet.tools.runlog.mcaplog import iter_messages
 from setfleet.tools.runtime.inprocess import run_inprocess
 from setfleet.protocol.scenario import from_dict, load_scenario
 from setfleet.world.sensor import SensorModel, cleared
@@ -171,6 +173,58 @@ def test_the_tight_loop_where_a_footprint_covers_it_and_the_long_loop_elsewhere(
             p.plan(ctx(sc, 0, Pose(p.up_u, 150.0, math.pi / 2), box(0.0, 200.0 + rate * k, 500.0, 500.0), k))
             assert p.mode == "front"
             assert p._tight_now() == (k < 40 or tight_after), k
+
+
+def test_a_uav_that_found_many_estimates_late_raises_the_flag_and_the_fleet_changes_loops_at_one_step():
+    """A UAV raises ``LOSSY_FLAG`` at step ``LOSSY_STEPS`` if at least ``LOSSY_SHARE``
+    of the estimates it expected came late, and only then; every UAV that knows of the
+    flag (its own or heard: ``ctx.flags``) flies the long loop from ``AGREE_STEP`` on."""
+    from setfleet.agents.planners.racetrack import AGREE_STEP, LOSSY_FLAG, LOSSY_SHARE, LOSSY_STEPS
+    sc = field(4, speed=4.0)
+    expected = 3 * LOSSY_STEPS  # three neighbours heard at steps 1..LOSSY_STEPS
+    enough = math.ceil(LOSSY_SHARE * expected)
+    for late_total in (0, enough - 1, enough):
+        p, raised = SweepPlanner(sc, 0), {}
+        late = sorted(range(expected), key=lambda i: (i * 7) % expected)[:late_total]  # spread over the steps
+        for k in range(1, LOSSY_STEPS + 4):
+            others = tuple(Neighbour(j, Pose(p.up_u + 125.0 * j, 150.0, math.pi / 2), (),
+                                     k - 1 if 3 * (k - 1) + j - 1 in late else k) for j in (1, 2, 3))
+            c = ctx(sc, 0, Pose(p.up_u, 150.0, math.pi / 2), box(0.0, 200.0, 500.0, 500.0), k)
+            raised[k] = p.plan(dataclasses.replace(c, neighbours=others)).flags
+        assert raised == {k: LOSSY_FLAG if (k == LOSSY_STEPS and late_total >= enough) else 0 for k in raised}, late_total
+    for flags, long_from in ((0, None), (LOSSY_FLAG, AGREE_STEP), (2, None)):  # bit 2: another planner's, not this one
+        p = SweepPlanner(sc, 0)
+        for k in range(AGREE_STEP + 20):
+            c = ctx(sc, 0, Pose(p.up_u, 150.0, math.pi / 2), box(0.0, 200.0 + 2.0 * k, 500.0, 500.0), k)
+            p.plan(dataclasses.replace(c, flags=flags if k >= 3 else 0))
+            assert p._tight_now() == (long_from is None or k < long_from), (flags, k)
+    assert SweepPlanner(field(4, speed=5.0), 0).plan(ctx(field(4, speed=5.0), 0, Pose(62.5, 150.0, 1.5), box(0, 200, 500, 500),
+                                                         LOSSY_STEPS)).flags == 0  # no tight loop: nothing to raise
+
+
+def test_the_flag_reaches_every_uav_and_is_never_lowered(tmp_path):
+    """With 40 % of the links dropped the flag, raised at ``LOSSY_STEPS`` by the UAVs that
+    found many estimates late, is on every UAV's estimates by ``AGREE_STEP`` and stays
+    there; without drops no UAV raises it (the log is what it was before the field)."""
+    from setfleet.agents.planners.racetrack import AGREE_STEP, LOSSY_FLAG, LOSSY_STEPS
+    for drop in (0.0, 0.4):
+        doc = copy.deepcopy(field(4, speed=4.0, steps=AGREE_STEP + 3).data)
+        doc["faults"] = {"drop_probability": drop}
+        res = run_inprocess(from_dict(doc), tmp_path / str(drop))
+        flags = {}
+        for m in iter_messages(res.log_path):
+            if m.kind == "estimate":
+                e = m.decode()
+                flags[(e.uav, e.step)] = e.flags
+        assert len(flags) == 4 * (AGREE_STEP + 3)
+        if drop == 0.0:
+            assert set(flags.values()) == {0}
+            continue
+        for u in range(4):
+            seen = [flags[(u, k)] for k in range(AGREE_STEP + 3)]
+            assert all(f == 0 for f in seen[:LOSSY_STEPS + 1])  # an estimate of step k carries the flags of k - 1
+            assert all(a & ~b == 0 for a, b in zip(seen, seen[1:]))  # never lowered
+            assert all(f & LOSSY_FLAG for f in seen[AGREE_STEP:]), (u, seen)
 
 
 def test_the_tight_loop_empties_the_bare_square_by_step_200(tmp_path):
