@@ -9,6 +9,7 @@ import pytest
 
 from setfleet.tools.bench.faults import ROWS, run_row
 from setfleet.tools.runlog.logdiff import contents, differences
+from setfleet.tools.runlog.mcaplog import iter_messages
 
 from helpers import scenario_file, summary
 
@@ -69,3 +70,28 @@ def test_an_imperfect_detector_keeps_the_guarantee_under_faults(row, tmp_path):
     c = contents(res.out / "log.mcap")
     misses = [t["misses"] for (key, _), msgs in c.items() if key == "world/truth" for m in msgs for t in m["targets"]]
     assert max(misses) > 0, "the camera never missed: the row tests nothing of issue 12"
+
+
+def test_a_flag_one_uav_raises_reaches_every_process_over_zenoh(tmp_path):
+    """The sweep's lossy-links flag (the estimate's ``flags``) in a real fleet: 4 UAV
+    processes on the bare square with 40 % of the links dropped. Every UAV holds it by
+    the step the fleet changes loops at, and the log is the in-process executor's, bit
+    for bit."""
+    from setfleet.agents.planners.racetrack import AGREE_STEP, LOSSY_FLAG
+
+    sc = scenario_file(tmp_path, "bare-square", steps=AGREE_STEP + 2, **{"planner.kind": "sweep", "faults.drop_probability": 0.4})
+    out = tmp_path / "run"
+    r = subprocess.run([sys.executable, "-m", "setfleet.tools.cli", "run", str(sc), "--out", str(out), "--quiet", "--no-rrd"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    held = {}
+    for m in iter_messages(out / "log.mcap"):
+        if m.kind == "fused":
+            f = m.decode()
+            held[(f.uav, f.step)] = f.flags
+    assert all(held[(u, AGREE_STEP)] & LOSSY_FLAG for u in range(4)), held
+    assert not any(held[(u, 0)] for u in range(4))
+    r = subprocess.run([sys.executable, "-m", "setfleet.tools.cli", "run", str(sc), "--out", str(tmp_path / "inproc"), "--quiet",
+                        "--no-rrd", "--executor", "inprocess"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert differences(out / "log.mcap", tmp_path / "inproc" / "log.mcap") == []
