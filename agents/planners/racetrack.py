@@ -222,13 +222,12 @@ class Racetrack:
         20 % drops: 224-226 against 192-193, Phi up to 24 % higher). With 4 UAVs a UAV hears
         18 estimates by step 6; at 40 % drops it finds 7 of them late (35 %) about 2
         times in 3, and at least one UAV of 4 does 98 times in 100; at 20 % about 1 in
-        20 does, and one of 4 about 1 in 5 (which then costs the long loop, no more); at
-        30 % one of 4 does 3 times in 4, where the tight loop would have done better.
+        20 does, and one of 4 about 1 in 5 (which then costs the long loop, no more).
         Measured on bare-square, 40 % drops, 10 seeds: the flag on all 10, Phi over
         steps 100-300 132,394 m2 by the median, 0.56 x the lawnmower's, Zbar empty on 6;
-        10 % drops, 5 seeds: no flag; 30 %: on 4 of 5, Zbar empty at 225-314 where the
-        tight loop took 193-212 (docs/quality/README.md, *A loop the fleet changes
-        together*). Flying the long loop until ``AGREE_STEP`` instead, and the tight
+        30 %, 10 seeds: the flag on 8, Phi 109,117 against 122,664 for the tight loop
+        throughout (better on 4 seeds, worse on 4), Zbar empty on 10 against 8; 10 %,
+        5 seeds: no flag (docs/quality/README.md, *A loop the fleet changes together*). Flying the long loop until ``AGREE_STEP`` instead, and the tight
         one after where no flag is known, gave a Phi 4 % lower and Zbar empty on 9 of 10
         seeds, but without drops it emptied the bare square at 209, past issue 11's 200.
         """
