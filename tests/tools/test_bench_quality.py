@@ -98,6 +98,13 @@ def test_scenarios_steps_seeds_and_variants():
     assert s1.obstacles == s2.obstacles and s1.targets.positions != s2.targets.positions and s1.steps == 150
     assert QR.scenario_for("town-m1", "lawnmower", 1).steps == 300
     assert QR.known_scenario("town-m12") and not QR.known_scenario("town-x1")
+    # Any built-in under a fault, by its name: the base's steps, the fault in the document.
+    d30, r250 = QR.scenario_for("paper-moving-4-drop30", "sweep", 3), QR.scenario_for("bare-square-ring250", "sweep", 1)
+    assert (d30.faults.drop_probability, d30.steps, d30.uavs.count, d30.seed, d30.name) == (0.3, 400, 4, 3, "paper-moving-4-drop30")
+    assert (r250.comms.graph, r250.comms.range_m, r250.steps) == ("ring", 250.0, 400)
+    assert QR.scenario_for("paper-static-drop100", "lawnmower", 1).faults.drop_probability == 1.0
+    for bad in ("bare-square-drop101", "bare-square-ring0", "town-m1-drop10", "nowhere-drop10", "bare-square-drop", "bare-square-dropx"):
+        assert not QR.known_scenario(bad), bad
 
 
 def test_planners_come_from_the_registry():

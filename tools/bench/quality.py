@@ -23,7 +23,11 @@ Scenarios (``--scenarios``)
     0.4``), 300 steps, the same two of bare-square ``bare-square-ring300`` and
     ``bare-square-drop40``, 400 steps, and ``--towns N`` towns of :mod:`setfleet.tools.bench.towns`:
     ``town-s1..N`` (static, ``--static-steps``) and ``town-m1..N`` (moving at 3-5 m/s,
-    300 steps). ``--steps`` overrides every run's length.
+    300 steps). Any built-in can also be named under a fault, to sweep one:
+    ``<built-in>-drop<P>`` drops P % of the links (0-100), ``<built-in>-ring<R>`` makes
+    the graph a ring whose links reach R m (``bare-square-drop30``,
+    ``paper-moving-4-ring250``); they run the built-in's steps, and the default set
+    stays the one above. ``--steps`` overrides every run's length.
 
 Seeds (``--seeds``, 10)
     Seed 1 is the scenario as shipped (or the town as generated). Seeds 2..N also draw
@@ -155,7 +159,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--docs", action="store_true", help="also copy the plots into docs/quality/")
     p.add_argument("--quick", action="store_true",
                    help="a small run: 1 seed, 30 steps, no towns, the default planner, mpc and the lawnmower")
-    p.add_argument("--scenarios", help=f"comma-separated subset of {','.join(SCENARIOS)}, town-sN, town-mN")
+    p.add_argument("--scenarios", help=f"comma-separated subset of {','.join(SCENARIOS)}, town-sN, town-mN; "
+                   "also any built-in under a fault: <built-in>-dropP (P %% of the links dropped), <built-in>-ringR (a ring of range R m)")
     p.add_argument("--planners", help="comma-separated subset of the planners (default: every one)")
     p.add_argument("--steps", type=at_least(1), help="steps of every run (default: per scenario, see the module doc)")
     p.add_argument("--static-steps", type=at_least(1), default=STATIC_STEPS, help=f"steps of static runs (default {STATIC_STEPS})")
@@ -181,7 +186,8 @@ def main(args) -> int:
     scen = tuple(args.scenarios.split(",")) if args.scenarios else (*SCENARIOS, *town_names(towns))
     for s in scen:
         if not known_scenario(s):
-            print(f"setfleet bench quality: unknown scenario {s!r} (known: {', '.join(SCENARIOS)}, town-sN, town-mN)")
+            print(f"setfleet bench quality: unknown scenario {s!r} (known: {', '.join(SCENARIOS)}, town-sN, town-mN, "
+                  "<built-in>-dropP with P in 0-100, <built-in>-ringR)")
             return 2
     for p in plan:
         if p not in kinds:

@@ -44,6 +44,7 @@ APPROX_EVERY = 10  # the outer approximations' overhead is measured on every 10t
 CRITERION_STEP = 10  # Fig. 2: the step of paper-static at which the criterion is drawn
 SPEED_SCENARIOS = ("paper-static", "paper-moving")
 _TOWN = re.compile(r"^town-([sm])(\d+)$")
+_FAULT = re.compile(r"^(?P<base>.+)-(?:drop(?P<drop>\d{1,3})|ring(?P<ring>\d{1,5}))$")
 
 
 # --- planners ---------------------------------------------------------------------------
@@ -83,8 +84,22 @@ def town_names(n: int) -> tuple[str, ...]:
     return (*(f"town-s{i}" for i in range(1, n + 1)), *(f"town-m{i}" for i in range(1, n + 1)))
 
 
+def variant(name: str) -> tuple[str, dict] | None:
+    """A built-in under a fault: ``VARIANTS``, or any ``<built-in>-drop<P>`` (P % of the
+    links dropped, 0-100) or ``<built-in>-ring<R>`` (a ring whose links reach R m), so
+    that a fault can be swept without editing the bench: the base's steps, its seeds."""
+    if name in VARIANTS:
+        return VARIANTS[name]
+    m = _FAULT.match(name)
+    if m is None or m["base"] not in BUILTINS:
+        return None
+    if m["drop"] is not None:
+        return (m["base"], {"faults": {"drop_probability": int(m["drop"]) / 100}}) if int(m["drop"]) <= 100 else None
+    return (m["base"], {"comms": {"graph": "ring", "range_m": float(m["ring"])}}) if int(m["ring"]) > 0 else None
+
+
 def known_scenario(name: str) -> bool:
-    return name in SCENARIOS or _TOWN.match(name) is not None
+    return name in BUILTINS or variant(name) is not None or _TOWN.match(name) is not None
 
 
 def scenario_doc(name: str, planner: str, seed: int, steps: int | None = None, static_steps: int = STATIC_STEPS,
@@ -100,7 +115,7 @@ def scenario_doc(name: str, planner: str, seed: int, steps: int | None = None, s
         if seed != 1:
             doc["seed"] = seed
     else:
-        base, changes = VARIANTS.get(name, (name, {}))
+        base, changes = variant(name) or (name, {})
         doc = copy.deepcopy(load_scenario(base).data)
         for section, kv in changes.items():
             doc[section].update(kv)
@@ -124,7 +139,7 @@ def scenario_doc(name: str, planner: str, seed: int, steps: int | None = None, s
     elif m:
         doc["steps"] = TOWN_MOVING_STEPS
     else:
-        doc["steps"] = RUN_STEPS.get(name, doc["steps"])
+        doc["steps"] = RUN_STEPS.get(name, RUN_STEPS.get(base, doc["steps"]))
     return doc
 
 
