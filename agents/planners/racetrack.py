@@ -225,7 +225,7 @@ class Racetrack:
         20 does, and one of 4 about 1 in 5 (which then costs the long loop, no more).
         Measured on bare-square, 40 % drops, 10 seeds: the flag on all 10, Phi over
         steps 100-300 132,394 m2 by the median, 0.56 x the lawnmower's, Zbar empty on 6;
-        30 %, 10 seeds: the flag on 8, Phi 109,117 against 122,664 for the tight loop
+        30 %, 10 seeds: the flag on 8, Phi 109,116 against 122,664 for the tight loop
         throughout (better on 4 seeds, worse on 4), Zbar empty on 10 against 8; 10 %,
         5 seeds: no flag (docs/quality/README.md, *A loop the fleet changes together*). Flying the long loop until ``AGREE_STEP`` instead, and the tight
         one after where no flag is known, gave a Phi 4 % lower and Zbar empty on 9 of 10
