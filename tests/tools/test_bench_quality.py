@@ -103,7 +103,10 @@ def test_scenarios_steps_seeds_and_variants():
     assert (d30.faults.drop_probability, d30.steps, d30.uavs.count, d30.seed, d30.name) == (0.3, 400, 4, 3, "paper-moving-4-drop30")
     assert (r250.comms.graph, r250.comms.range_m, r250.steps) == ("ring", 250.0, 400)
     assert QR.scenario_for("paper-static-drop100", "lawnmower", 1).faults.drop_probability == 1.0
-    for bad in ("bare-square-drop101", "bare-square-ring0", "town-m1-drop10", "nowhere-drop10", "bare-square-drop", "bare-square-dropx"):
+    town, faulty = QR.scenario_for("town-m6", "sweep", 2), QR.scenario_for("town-m6-drop40", "sweep", 2)
+    assert faulty.faults.drop_probability == 0.4 and town.faults.drop_probability == 0.0 and faulty.name == "town-m6-drop40"
+    assert (faulty.obstacles, faulty.targets, faulty.uavs, faulty.steps) == (town.obstacles, town.targets, town.uavs, town.steps)
+    for bad in ("bare-square-drop101", "bare-square-ring0", "town-x1-drop10", "nowhere-drop10", "bare-square-drop", "bare-square-dropx"):
         assert not QR.known_scenario(bad), bad
 
 

@@ -23,10 +23,10 @@ Scenarios (``--scenarios``)
     0.4``), 300 steps, the same two of bare-square ``bare-square-ring300`` and
     ``bare-square-drop40``, 400 steps, and ``--towns N`` towns of :mod:`setfleet.tools.bench.towns`:
     ``town-s1..N`` (static, ``--static-steps``) and ``town-m1..N`` (moving at 3-5 m/s,
-    300 steps). Any built-in can also be named under a fault, to sweep one:
-    ``<built-in>-drop<P>`` drops P % of the links (0-100), ``<built-in>-ring<R>`` makes
-    the graph a ring whose links reach R m (``bare-square-drop30``,
-    ``paper-moving-4-ring250``); they run the built-in's steps, and the default set
+    300 steps). Any built-in or town can also be named under a fault, to sweep one:
+    ``<name>-drop<P>`` drops P % of the links (0-100), ``<name>-ring<R>`` makes the graph
+    a ring whose links reach R m (``bare-square-drop30``, ``town-m6-drop40``,
+    ``paper-moving-4-ring250``); they run the base's steps and seeds, and the default set
     stays the one above. ``--steps`` overrides every run's length.
 
 Seeds (``--seeds``, 10)
@@ -160,7 +160,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quick", action="store_true",
                    help="a small run: 1 seed, 30 steps, no towns, the default planner, mpc and the lawnmower")
     p.add_argument("--scenarios", help=f"comma-separated subset of {','.join(SCENARIOS)}, town-sN, town-mN; "
-                   "also any built-in under a fault: <built-in>-dropP (P %% of the links dropped), <built-in>-ringR (a ring of range R m)")
+                   "also any of them under a fault: <name>-dropP (P %% of the links dropped), <name>-ringR (a ring of range R m)")
     p.add_argument("--planners", help="comma-separated subset of the planners (default: every one)")
     p.add_argument("--steps", type=at_least(1), help="steps of every run (default: per scenario, see the module doc)")
     p.add_argument("--static-steps", type=at_least(1), default=STATIC_STEPS, help=f"steps of static runs (default {STATIC_STEPS})")
@@ -187,7 +187,7 @@ def main(args) -> int:
     for s in scen:
         if not known_scenario(s):
             print(f"setfleet bench quality: unknown scenario {s!r} (known: {', '.join(SCENARIOS)}, town-sN, town-mN, "
-                  "<built-in>-dropP with P in 0-100, <built-in>-ringR)")
+                  "<name>-dropP with P in 0-100, <name>-ringR)")
             return 2
     for p in plan:
         if p not in kinds:

@@ -85,13 +85,14 @@ def town_names(n: int) -> tuple[str, ...]:
 
 
 def variant(name: str) -> tuple[str, dict] | None:
-    """A built-in under a fault: ``VARIANTS``, or any ``<built-in>-drop<P>`` (P % of the
-    links dropped, 0-100) or ``<built-in>-ring<R>`` (a ring whose links reach R m), so
-    that a fault can be swept without editing the bench: the base's steps, its seeds."""
+    """A scenario under a fault: ``VARIANTS``, or any built-in or generated town followed
+    by ``-drop<P>`` (P % of the links dropped, 0-100) or ``-ring<R>`` (a ring whose links
+    reach R m), so that a fault can be swept without editing the bench: the base's steps,
+    its seeds."""
     if name in VARIANTS:
         return VARIANTS[name]
     m = _FAULT.match(name)
-    if m is None or m["base"] not in BUILTINS:
+    if m is None or not (m["base"] in BUILTINS or _TOWN.match(m["base"])):
         return None
     if m["drop"] is not None:
         return (m["base"], {"faults": {"drop_probability": int(m["drop"]) / 100}}) if int(m["drop"]) <= 100 else None
@@ -108,21 +109,21 @@ def scenario_doc(name: str, planner: str, seed: int, steps: int | None = None, s
     from setfleet.tools.bench.towns import draw_town
     from setfleet.protocol.scenario import load_scenario
 
-    m = _TOWN.match(name)
+    base, changes = variant(name) or (name, {})
+    m = _TOWN.match(base)
     if m:
         kind = "static" if m.group(1) == "s" else "moving"
         doc = draw_town(int(m.group(2)), kind, None if seed == 1 or keep_positions else seed).doc
         if seed != 1:
             doc["seed"] = seed
     else:
-        base, changes = variant(name) or (name, {})
         doc = copy.deepcopy(load_scenario(base).data)
-        for section, kv in changes.items():
-            doc[section].update(kv)
-        doc["name"] = name
         doc["seed"] = seed
         if seed != 1 and not keep_positions:
             doc["targets"].pop("positions", None)
+    for section, kv in changes.items():
+        doc.setdefault(section, {}).update(kv)
+    doc["name"] = name
     pseudo = pseudo_planners().get(planner)
     doc.setdefault("planner", {})
     if pseudo is not None:
