@@ -223,7 +223,7 @@ class Estimate(Message):
     base: bytes | None = None
     # Bits that planners raise for the whole fleet: each UAV sends the OR of its own
     # planner's and of every one it has heard, so that what one UAV saw reaches every UAV
-    # within a few steps and the fleet can act on it together (the sweep's bit 1: links
+    # within a few steps and the fleet can act on it together (the sweep's lowest bit: links
     # that lose many estimates, agents/planners/racetrack.py). Absent on the wire when 0.
     flags: int = 0
 

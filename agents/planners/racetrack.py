@@ -217,19 +217,22 @@ class Racetrack:
         estimate's ``flags``): a UAV raises it at step ``LOSSY_STEPS`` if it found
         ``LOSSY_SHARE`` of the estimates it expected late, and a flag of that step has 4
         steps to reach every UAV, over every path of the graph. The share, not any miss:
-        up to 30 % drops the tight loop still empties the bare square at 193-212, where
-        the long loop takes 225-229 (flying the long loop on any miss by step 5, 10 and
-        20 % drops: 224-226 against 192-193, Phi up to 24 % higher). With 4 UAVs a UAV hears
-        18 estimates by step 6; at 40 % drops it finds 7 of them late (35 %) about 2
-        times in 3, and at least one UAV of 4 does 98 times in 100; at 20 % about 1 in
-        20 does, and one of 4 about 1 in 5 (which then costs the long loop, no more).
-        Measured on bare-square, 40 % drops, 10 seeds: the flag on all 10, Phi over
-        steps 100-300 132,394 m2 by the median, 0.56 x the lawnmower's, Zbar empty on 6;
-        30 %, 10 seeds: the flag on 8, Phi 109,116 against 122,664 for the tight loop
-        throughout (better on 4 seeds, worse on 4), Zbar empty on 10 against 8; 10 %,
-        5 seeds: no flag (docs/quality/README.md, *A loop the fleet changes together*). Flying the long loop until ``AGREE_STEP`` instead, and the tight
-        one after where no flag is known, gave a Phi 4 % lower and Zbar empty on 9 of 10
-        seeds, but without drops it emptied the bare square at 209, past issue 11's 200.
+        with 10 and 20 % drops the tight loop empties the bare square at 192-193, and the
+        long loop on any miss by step 5 took 224-226, Phi up to 24 % higher. With 4 UAVs
+        a UAV hears 18 estimates by step 6; at 40 % drops it finds 7 of them late (35 %)
+        about 2 times in 3, and at least one UAV of 4 does 98 times in 100; at 20 %
+        about 1 in 20 does, and one of 4 about 1 in 5 (which then costs the long loop,
+        no more). Measured on bare-square, 10 seeds each (docs/quality/README.md, *A
+        loop the fleet changes together*): with 40 % drops the fleet flies, run for run,
+        what every UAV changing at step 10 flew, Phi over steps 100-300 132,394 m2 by
+        the median, 0.56 x the lawnmower's, Zbar empty on 6; with 30 % the flag on 8,
+        Phi 109,116 against 122,664 for the tight loop throughout (better on 4 seeds,
+        worse on 4), Zbar empty on 10 against 8; with 10 %, Zbar empty at 192-193 on
+        each. Flying the long loop until ``AGREE_STEP`` instead, and the tight one after
+        where no flag is known, gave a Phi 4 % lower at 40 % and Zbar empty on 9 of 10,
+        but without drops it emptied the bare square at 209, past issue 11's 200. On
+        seven generated towns with 40 % drops the flag is a wash (Phi 0.95-1.11 x the
+        tight loop's by town, 1.00 by the median; their fronts are pinned by buildings).
         """
         return self.tight and self.front_moves and not self.lossy
 
