@@ -52,7 +52,7 @@ import math
 import numpy as np
 
 from setfleet.agents.dynamics import Pose, step, turn_towards
-from setfleet.agents.planners.base import PlanContext
+from setfleet.agents.planners.base import Neighbour, PlanContext
 
 STALE_STEPS = 10  # neighbours last heard of longer ago are not in the team
 LANE_OVERLAP_M = 1.5  # a racetrack's footprints reach this far into the next lane
@@ -110,6 +110,10 @@ class Racetrack:
         self.lossy = False  # the fleet raised LOSSY_FLAG, and it is AGREE_STEP (:meth:`_tight_now`)
         self.expected = self.missed = 0  # this UAV's neighbours' estimates over steps 1 to LOSSY_STEPS, and those late
 
+    def _heard(self, ctx: PlanContext) -> list[Neighbour]:
+        """The other UAVs of the team: those heard of within ``STALE_STEPS``."""
+        return [n for n in ctx.neighbours if n.uav != self.uav and ctx.step - n.step <= STALE_STEPS]
+
     def _front(self, zbar: np.ndarray, ctx: PlanContext) -> float | None:
         """The fleet's front: the lowest v of Zbar anywhere, None once this lane is
         clear. Every lane rides the same front, so the loops of neighbouring lanes keep
@@ -137,7 +141,7 @@ class Racetrack:
         """
         if not (zbar & self.in_lane).any():
             return None
-        heard = [n for n in ctx.neighbours if n.uav != self.uav and ctx.step - n.step <= STALE_STEPS]  # the team
+        heard = self._heard(ctx)
         lanes = {self.lane_index} | {self.lane_of[n.uav] for n in heard if n.uav in self.lane_of}
         if len(lanes) < len(self.lane_of):  # lanes this UAV hears of only through others: left out
             zbar = zbar & np.isin(self.cell_lane, sorted(lanes))
@@ -256,7 +260,7 @@ class Racetrack:
         Only where the tight loop is flown: elsewhere the loop does not depend on it."""
         if not self.tight or not 1 <= ctx.step <= LOSSY_STEPS:
             return 0
-        heard = [n for n in ctx.neighbours if n.uav != self.uav and ctx.step - n.step <= STALE_STEPS]
+        heard = self._heard(ctx)
         self.expected += len(heard)
         self.missed += sum(n.step < ctx.step for n in heard)
         lossy = ctx.step == LOSSY_STEPS and self.expected > 0 and self.missed >= LOSSY_SHARE * self.expected

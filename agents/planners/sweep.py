@@ -73,7 +73,7 @@ import numpy as np
 
 from setfleet.agents.dynamics import Pose, turn_towards
 from setfleet.agents.planners.base import Plan, PlanContext, Planner, rollout
-from setfleet.agents.planners.racetrack import LANE_OVERLAP_M, STALE_STEPS, Racetrack
+from setfleet.agents.planners.racetrack import LANE_OVERLAP_M, Racetrack
 from setfleet.agents.planners.views import T0_S, VIEW_SPACING_M, Views
 from setfleet.agents.raster import Grid, FovRaster
 
@@ -307,11 +307,7 @@ class SweepPlanner(Racetrack, Planner):
 
     # --- the plan -----------------------------------------------------------------------------
     def _team(self, ctx: PlanContext) -> list[tuple[int, Pose]]:
-        team = [(self.uav, ctx.pose)]
-        for n in ctx.neighbours:
-            if n.uav != self.uav and ctx.step - n.step <= STALE_STEPS:
-                team.append((n.uav, n.pose))
-        return sorted(team, key=lambda t: t[0])
+        return sorted([(self.uav, ctx.pose), *((n.uav, n.pose) for n in self._heard(ctx))], key=lambda t: t[0])
 
     def plan(self, ctx: PlanContext) -> Plan:
         zbar = self.grid.rasterise(ctx.sets.undetected) if not ctx.sets.undetected.is_empty else np.zeros((self.grid.rows, self.grid.cols), dtype=bool)
