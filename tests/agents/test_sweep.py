@@ -23,6 +23,7 @@ from setfleet.agents.planners.racetrack import PLAN_AHEAD_STEPS
 from setfleet.agents.planners.sweep import SweepPlanner
 from setfleet.tools.runlog.audit import audit
 from setfleet.tools.runlog.mcaplog import iter_messages
+from setfleet.tools.runlog.summary import build as build_summary, table as summary_table
 from setfleet.tools.runtime.inprocess import run_inprocess
 from setfleet.protocol.scenario import from_dict, load_scenario
 from setfleet.world.sensor import SensorModel, cleared
@@ -217,9 +218,16 @@ def test_the_flag_reaches_every_uav_and_is_never_lowered(tmp_path):
                 e = m.decode()
                 flags[(e.uav, e.step)] = e.flags
         assert len(flags) == 4 * (AGREE_STEP + 3)
+        summary = build_summary(audit(res.log_path), "run", res.wall_s, 1.0)
+        fleet_flags = summary.get("fleet_flags")
         if drop == 0.0:
-            assert set(flags.values()) == {0}
+            assert set(flags.values()) == {0} and fleet_flags is None
             continue
+        # The run's summary says when: the estimate of step k carries the flags of k - 1.
+        first = min(k for (u, k), f in flags.items() if f & LOSSY_FLAG) - 1
+        last = max(min(k for (v, k), f in flags.items() if v == u and f & LOSSY_FLAG) for u in range(4)) - 1
+        assert fleet_flags == {str(LOSSY_FLAG): {"first_step": first, "uavs": 4, "last_uav_step": last}}
+        assert f"held from step {first}, by 4 of 4 UAVs from step {last}" in summary_table(summary)
         for u in range(4):
             seen = [flags[(u, k)] for k in range(AGREE_STEP + 3)]
             assert all(f == 0 for f in seen[:LOSSY_STEPS + 1])  # an estimate of step k carries the flags of k - 1

@@ -64,6 +64,7 @@ class AuditReport:
     undetected_area: list[float | None] = field(default_factory=list)
     all_detected_step: int | None = None
     first_detected: dict[int, int] = field(default_factory=dict)  # target -> first step in some D
+    flags_first: dict[int, dict[int, int]] = field(default_factory=dict)  # flag bit -> uav -> first step its fused sets hold it
     messages: dict[str, int] = field(default_factory=dict)  # kind -> count
     scenario_name: str = ""
     alpha: float = 1.0
@@ -258,6 +259,11 @@ def _audit_step(rep: AuditReport, k: int, msgs: list) -> None:
         kind = "fused" if isinstance(m, Fused) else "estimate"
         if isinstance(m, Fused):
             rep.last_fused[m.uav] = m
+            bits = m.flags
+            while bits:
+                bit = bits & -bits
+                rep.flags_first.setdefault(bit, {}).setdefault(m.uav, k)
+                bits ^= bit
         for j, p in pts.items():
             if j in over:  # beyond the bound the estimator is given: no guarantee
                 rep.beyond_q += 1

@@ -25,6 +25,10 @@ def build(report: AuditReport, run_id: str, wall_s: float, period_s: float, **ex
         "first_detected": {str(j): k for j, k in sorted(report.first_detected.items())},
         "contract_breaches": len(report.breaches),
         **({"detector": report.detector_summary()} if report.detector else {}),
+        # The planners' flags for the fleet (the estimate's ``flags``): when each was first
+        # held, and by when every UAV that held it did.
+        **({"fleet_flags": {str(bit): {"first_step": min(by.values()), "uavs": len(by), "last_uav_step": max(by.values())}
+                            for bit, by in sorted(report.flags_first.items())}} if report.flags_first else {}),
         **extra,
     }
 
@@ -57,6 +61,9 @@ def table(summary: dict) -> str:
         rows.append(("detector", f"q = {d['max_misses']}: {d['targets_confirmed']} targets confirmed, {d['tentative']} "
                                  f"tentative, {d['false_alarms_proven']} of {d['false_alarms_made']} false alarms proven"
                                  + (f", {d['phantoms_folded']} folded into Zbar" if d.get("phantoms_folded") else "")))
+    for bit, f in summary.get("fleet_flags", {}).items():
+        rows.append((f"fleet flag {bit}", f"held from step {f['first_step']}, by {f['uavs']} of {summary['uavs']} UAVs"
+                                         f" from step {f['last_uav_step']}" + (" (the sweep's: lossy links)" if bit == "1" else "")))
     if "messages_published" in summary:
         rows.append(("messages", f"{summary['messages_published']} published, {summary['messages_recorded']} recorded"))
     if summary.get("rejected"):
