@@ -266,7 +266,7 @@ class Racetrack:
         lossy = ctx.step == LOSSY_STEPS and self.expected > 0 and self.missed >= LOSSY_SHARE * self.expected
         return LOSSY_FLAG if lossy else 0
 
-    def _note_front(self, step_: int, front: float | None, flags: int = 0) -> None:
+    def _note_front(self, step_: int, front: float | None, flags: int) -> None:
         """The front ridden at ``step_`` (None: none), whether the front moves, and whether
         the fleet knows its links to be lossy (``flags``), for :meth:`_tight_now`: once a
         step, not at each of the racetrack's steps ahead."""

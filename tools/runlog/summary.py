@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from setfleet.agents.planners.racetrack import LOSSY_FLAG
 from setfleet.tools.runlog.audit import AuditReport
 
 
@@ -63,7 +64,7 @@ def table(summary: dict) -> str:
                                  + (f", {d['phantoms_folded']} folded into Zbar" if d.get("phantoms_folded") else "")))
     for bit, f in summary.get("fleet_flags", {}).items():
         rows.append((f"fleet flag {bit}", f"held from step {f['first_step']}, by {f['uavs']} of {summary['uavs']} UAVs"
-                                         f" from step {f['last_uav_step']}" + (" (the sweep's: lossy links)" if bit == "1" else "")))
+                                         f" from step {f['last_uav_step']}" + (" (the sweep's: lossy links)" if bit == str(LOSSY_FLAG) else "")))
     if "messages_published" in summary:
         rows.append(("messages", f"{summary['messages_published']} published, {summary['messages_recorded']} recorded"))
     if summary.get("rejected"):
