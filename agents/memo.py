@@ -24,7 +24,10 @@ A process that hosts one UAV leaves it off: there is nobody to share with, and t
 cost about 11 us a set (WKB and its digest). So does a memo that finds almost nothing to
 share (UAVs next to each other on a ring fuse different sets): past ``TRIAL`` look-ups
 with fewer than ``MIN_HIT_SHARE`` of them found, it stops looking, which changes
-nothing either. What it keeps is bounded by ``BUDGET_BYTES`` of WKB (issue 13's 150 MB
+nothing either. The judgement comes within a few steps: a complete graph finds most of
+its first 200 (187 on 24 UAVs), a ring none, and over a ring's 40 steps 11 of 2,000
+(the bench's 24 UAVs in one process), where judging at 2,000 had 6 UAVs of a process
+pay for the keys through the whole run. What it keeps is bounded by ``BUDGET_BYTES`` of WKB (issue 13's 150 MB
 a UAV process).
 """
 
@@ -42,7 +45,7 @@ from shapely.geometry.base import BaseGeometry
 from setfleet.agents import geometry as G
 
 BUDGET_BYTES = 24 << 20  # of results' WKB kept (a Zbar's is 2-25 KB); a step of 24 UAVs on a complete graph needs about 60 results
-TRIAL = 2000  # look-ups before the memo judges whether it pays ...
+TRIAL = 200  # look-ups before the memo judges whether it pays (6 UAVs of a ring make about 50 a step) ...
 MIN_HIT_SHARE = 0.05  # ... by the share of them it found
 
 

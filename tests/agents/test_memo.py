@@ -120,6 +120,35 @@ def test_a_memo_that_finds_nothing_stops_looking():
     assert memo.hits == 0 and memo.misses == M.TRIAL and not memo.on and memo.used == 0
 
 
+def _memos_of(run) -> list:
+    """The memos a run made (spied on as it looks up)."""
+    seen, before = [], M.FusionMemo.intersect
+
+    def spy(self, sets, compute, op="meet"):
+        if not any(m is self for m in seen):
+            seen.append(self)
+        return before(self, sets, compute, op)
+
+    M.FusionMemo.intersect = spy
+    try:
+        run()
+    finally:
+        M.FusionMemo.intersect = before
+    return seen
+
+
+def test_on_a_ring_the_memo_stops_within_a_few_steps_and_on_a_complete_graph_it_stays(tmp_path):
+    from setfleet.tools.bench.speed import fleet_scenario
+
+    # 12 UAVs on a ring look up about 20 fusions a step at first, and share almost none.
+    ring = fleet_scenario(12, 12, graph="ring")
+    (memo,) = _memos_of(lambda: run_inprocess(ring, tmp_path / "ring"))
+    assert not memo.on and memo.hits < M.MIN_HIT_SHARE * M.TRIAL and memo.used == 0
+    complete = with_overrides(load_scenario("paper-moving"), steps=30)
+    (memo,) = _memos_of(lambda: run_inprocess(complete, tmp_path / "complete"))
+    assert memo.on and memo.hits + memo.misses > M.TRIAL and memo.hits > memo.misses
+
+
 def test_off_outside_its_block():
     with M.shared():
         assert G.MEMO is not None
