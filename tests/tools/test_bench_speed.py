@@ -37,6 +37,9 @@ def test_bench_speed_quick_makes_the_table_and_audits_clean(tmp_path):
     # and one taken before each run, so that a figure goes with the host's speed then
     m = re.search(r"before each run (\d+\.\d+)( - (\d+\.\d+))? \(median (\d+\.\d+)\)", md)
     assert m and float(m.group(1)) > 0 and float(m.group(4)) >= float(m.group(1)), md[:800]
+    # and the cores the host gave busy processes, which bounds what a fleet over Zenoh gains from them
+    m = re.search(r"Cores the host gave (\d+) busy processes .*: (\d+\.\d+) at the start, (\d+\.\d+) at the end", md)
+    assert m and all(float(x) > 0 for x in m.groups()), md[:1500]
     for s in SECTIONS:
         assert s in md, s
     # every phase of a UAV step, the world's step and every message kind are reported
@@ -117,3 +120,13 @@ def test_the_48_uav_town_is_the_issues_3_km_one():
     assert sc.area.bounds == (0.0, 0.0, 3000.0, 3000.0) and sc.comms.graph == "ring" and sc.uavs.count == 48
     assert len(sc.obstacles) == 36 * len(paper.obstacles) and sc.targets.count == 216
     assert sc.name == BS.TOWN_48_KEY and BS.tiles_for(48) == (4, 4)
+
+
+def test_the_cores_a_host_gives_are_measured_in_processes_that_all_end():
+    import multiprocessing
+
+    from setfleet.tools.bench.host import cores_delivered
+
+    cores = cores_delivered(2, rounds=2, repeats=1)
+    assert 0 < cores < float("inf")
+    assert multiprocessing.active_children() == []

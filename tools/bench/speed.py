@@ -28,7 +28,10 @@ prints, in markdown (also written to ``OUT/speed.md``):
   fleet with its UAVs in 4 processes (``setfleet run --uavs-per-process``);
 - a long paper-moving run (1000 steps, in-process) showing that the cost per step stays
   flat in k (last 100 steps against steps 100-200) and the set vertex counts bounded;
-- the audit of every run (containment violations must be 0).
+- the audit of every run (containment violations must be 0);
+- the host (:mod:`setfleet.tools.bench.host`): the speed of one core before every run,
+  and the cores it gave busy processes at the start, at the end and before each run of
+  24 UAVs or more over Zenoh, whose targets are read with them.
 
 Figures are printed, never asserted (the tests check only that the table is made and the
 audit is clean): a shared 2-core machine makes them noisy, so medians and ratios measured
@@ -44,7 +47,6 @@ import math
 import os
 import shutil
 import signal
-import statistics
 import subprocess
 import sys
 import time
@@ -52,6 +54,7 @@ from pathlib import Path
 
 from setfleet.protocol.scenario import PLANNERS, Scenario, from_dict, load_scenario, with_overrides
 from setfleet.tools.bench import at_least, int_list
+from setfleet.tools.bench.host import calibrate, cores_delivered
 from setfleet.tools.bench.speed_report import LongRun, Run, report
 from setfleet.tools.bench.stats import (  # noqa: F401 - the statistics lived here; importable from here still
     flat_ratio, fmt, fmt_rtf, median, quantile, sample_steps, table, vertex_peaks, vertex_series)
@@ -102,29 +105,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 # --- scenarios ----------------------------------------------------------------------
-
-def calibrate(rounds: int = 12, repeats: int = 5) -> float:
-    """CPU seconds of a fixed workload that uses none of setfleet's code (overlays of two
-    fixed sets, JSON of a fixed payload), the median of ``repeats`` timings (about 0.12 s
-    each). This machine is shared: the same code runs up to 30 % slower at times, and
-    this figure, taken at the start and the end, tells a slow host from slow code."""
-    import numpy as np
-    import shapely
-    from shapely import affinity
-
-    rng = np.random.default_rng(0)
-    a = shapely.MultiPoint(rng.uniform(0, 1000, (300, 2))).buffer(30.0, quad_segs=8)
-    b = affinity.translate(a, 7.0, 3.0)
-    payload = {"coordinates": np.round(rng.uniform(0, 1000, (2000, 2)), 3).tolist()}
-    times = []
-    for _ in range(repeats):
-        t = time.process_time()
-        for _ in range(rounds):
-            a.intersection(b)
-            json.loads(json.dumps(payload))
-        times.append(time.process_time() - t)
-    return statistics.median(times)
-
 
 def tiles_for(n: int) -> tuple[int, int]:
     """Tiles (x, y) of the 500 m town for n UAVs, about 3 UAVs per tile: 3 -> 1x1, 6 -> 2x1,
@@ -353,7 +333,7 @@ def main(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     (out / "scenarios").mkdir(exist_ok=True)
     load0 = os.getloadavg()
-    calib0 = calibrate()
+    calib0, cores0 = calibrate(), cores_delivered()
     t_bench = time.perf_counter()
 
     papers = {name: paper_scenario(name, steps, args.planner) for name in args.scenarios.split(",") if name.strip()}
@@ -395,8 +375,10 @@ def main(args) -> int:
     for group, label, executor, run_out, per in jobs:
         bar.set_postfix_str(f"{label} {executor}")
         calib = calibrate(repeats=3)
+        # The large fleets spread over every core: how many the host gives goes with them.
+        cores = cores_delivered() if executor == "processes" and scaled.get(group) and scaled[group].uavs.count >= 24 else None
         run = run_cli(label, files[group], run_out, executor, args.config, per)
-        run.calib_s = calib
+        run.calib_s, run.cores = calib, cores
         runs.setdefault(group, []).append(run)
         bar.update(1)
     lr = None
@@ -408,7 +390,8 @@ def main(args) -> int:
     bar.close()
 
     bench_s = time.perf_counter() - t_bench
-    text = report(args, runs, papers, scaled, lr, repeat, fleets, load0, (calib0, calibrate()), bench_s, plots)
+    text = report(args, runs, papers, scaled, lr, repeat, fleets, load0, (calib0, calibrate()), bench_s, plots,
+                  (cores0, cores_delivered()))
     print(text)
     (out / "speed.md").write_text(text + "\n", encoding="utf-8")
     if plots != out:

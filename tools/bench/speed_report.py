@@ -48,9 +48,10 @@ class Run:
     step_cpu_s: dict[str, float] = field(default_factory=dict)
     stepping_steps: int = 0  # steps those CPU seconds cover (all but step 0)
     per_process: int = 1  # UAVs a UAV process hosts (setfleet run --uavs-per-process)
-    # The host calibration (speed.calibrate) taken just before the run: the same code ran
+    # The host calibration (host.calibrate) taken just before the run: the same code ran
     # 2 x slower at times within minutes, so each figure goes with the host's speed then.
     calib_s: float | None = None
+    cores: float | None = None  # cores the host gave busy processes just before (host.cores_delivered), large fleets only
 
     @property
     def ok(self) -> bool:
@@ -137,6 +138,7 @@ def _rows_scaling(runs: dict[str, list[Run]], scaled: dict[str, Scenario]) -> li
             "cpu_recorder": proc.cpu_ms("recorder") if proc else None,
             "first": proc.first_step_s if proc else None,
             "calib_proc": proc.calib_s if proc else None, "calib_hosted": hosted.calib_s if hosted else None,
+            "cores_proc": proc.cores if proc else None, "cores_hosted": hosted.cores if hosted else None,
             "violations": sum(max(0, r.violations) for r in rs) if rs and all(r.violations >= 0 for r in rs) else None,
             "ok": bool(rs) and all(r.ok for r in rs),
         })
@@ -144,7 +146,7 @@ def _rows_scaling(runs: dict[str, list[Run]], scaled: dict[str, Scenario]) -> li
 
 
 def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: list[int],
-           load0, calib: tuple[float, float], bench_s: float, plots: Path) -> str:
+           load0, calib: tuple[float, float], bench_s: float, plots: Path, cores: tuple[float, float]) -> str:
     load1 = os.getloadavg()
     every = [r.calib_s for rs in runs.values() for r in rs if r.calib_s is not None]
     L: list[str] = []
@@ -157,7 +159,10 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
              f"bench took {bench_s:.0f} s{' (--quick)' if args.quick else ''}. Host calibration (a fixed workload "
              f"outside setfleet, CPU s; higher is a slower host): {calib[0]:.3f} at the start, {calib[1]:.3f} at the end"
              + (f"; before each run {calib_range(every)} (median {statistics.median(every):.3f})" if every else "")
-             + ". The tables give the calibration before each run (\"calibration\"): read a figure with it.")
+             + ". The tables give the calibration before each run (\"calibration\"): read a figure with it. "
+             f"Cores the host gave {os.cpu_count()} busy processes at once (the same workload side by side against alone, "
+             f"wall time): {cores[0]:.2f} at the start, {cores[1]:.2f} at the end; a fleet over Zenoh bound by CPU runs at "
+             "most that many times its speed on one core, so the large fleets' targets give it before each run.")
     L.append("Realtime factor: steps x period / wall time of the stepping (summary.json). Processes: "
              "`setfleet run` over Zenoh on loopback, the recorder writing log.mcap; in-process: "
              "`setfleet run --executor inprocess` (one process, in-memory bus). Both draw recording.rrd from log.mcap once "
@@ -428,10 +433,10 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
             continue
         x0, y0, x1, y1 = big["sc"].bounds
         trows.append([f"{big['uavs']} UAVs on {(x1 - x0) / 1000:g} x {(y1 - y0) / 1000:g} km ({big['graph']} graph), >= {target:g}x realtime",
-                      fmt_rtf(big["rtf_proc"]) + "x", _verdict(big["rtf_proc"], target, True), fmt(big["calib_proc"], ".3f")])
+                      fmt_rtf(big["rtf_proc"]) + "x", _verdict(big["rtf_proc"], target, True), _host(big["calib_proc"], big["cores_proc"])])
         if big["per_process"]:
             trows.append([f"the same, its UAVs in {math.ceil(big['uavs'] / big['per_process'])} processes ({big['per_process']} each)",
-                          fmt_rtf(big["rtf_hosted"]) + "x", _verdict(big["rtf_hosted"], target, True), fmt(big["calib_hosted"], ".3f")])
+                          fmt_rtf(big["rtf_hosted"]) + "x", _verdict(big["rtf_hosted"], target, True), _host(big["calib_hosted"], big["cores_hosted"])])
         trows.append([f"{big['uavs']} UAVs ({big['graph']} graph), < {TARGET_RSS_UAV_MB:g} MB resident per UAV process",
                       fmt(big["rss_uav"], ".0f") + " MB", _verdict(big["rss_uav"], TARGET_RSS_UAV_MB, False), ""])
     if lr is not None:
@@ -463,6 +468,11 @@ def report(args, runs, papers, scaled, lr: LongRun | None, repeat: int, fleets: 
 def _proc_order(name: str):
     head, _, tail = name.partition("/")
     return ({"supervisor": 0, "world": 1, "recorder": 2}.get(head, 3), int(tail) if tail.isdigit() else 0)
+
+
+def _host(calib: float | None, cores: float | None) -> str:
+    """A run's calibration, and the cores the host gave when it was taken."""
+    return fmt(calib, ".3f") + ("" if cores is None else f"; {cores:.2f} cores")
 
 
 def calib_range(values) -> str:
