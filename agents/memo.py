@@ -23,12 +23,12 @@ counted again (``geometry.REPAIRS``). The tests compare whole logs with and with
 A process that hosts one UAV leaves it off: there is nobody to share with, and the keys
 cost about 11 us a set (WKB and its digest). So does a memo that finds almost nothing to
 share (UAVs next to each other on a ring fuse different sets): past ``TRIAL`` look-ups
-with fewer than ``MIN_HIT_SHARE`` of them found, it stops looking, which changes
-nothing either. The judgement comes within a few steps: a complete graph finds most of
-its first 200 (187 on 24 UAVs), a ring none, and over a ring's 40 steps 11 of 2,000
-(the bench's 24 UAVs in one process), where judging at 2,000 had 6 UAVs of a process
-pay for the keys through the whole run. What it keeps is bounded by ``BUDGET_BYTES`` of WKB (issue 13's 150 MB
-a UAV process).
+with fewer than ``MIN_HIT_SHARE`` of them found, it stops looking, which changes nothing
+either. The judgement comes within a few steps: a complete graph finds most of its first
+200 (187 on 24 UAVs), a ring none, and over a ring's 40 steps 11 of 2,000 (the bench's
+24 UAVs in one process), where judging at 2,000 had 6 UAVs of a process pay for the keys
+through the whole run. What it keeps is bounded by ``BUDGET_BYTES`` of WKB (issue 13's
+150 MB a UAV process).
 """
 
 from __future__ import annotations
