@@ -8,6 +8,7 @@ from setfleet.protocol.errors import ProtocolError
 from setfleet.protocol.geojson import finite as _num
 
 MAX_TARGET_ID = 1_000_000
+MAX_FLAGS = 2**32 - 1  # Estimate.flags: 32 bits (a uint32 on the wire)
 
 
 def _int(v: Any, where: str, hi: int = MAX_TARGET_ID) -> int:

@@ -23,7 +23,7 @@ from shapely.geometry.base import BaseGeometry
 from setfleet.protocol import keys, schemas, wire
 from setfleet.protocol.errors import ProtocolError
 from setfleet.protocol.detector import FalseAlarm, Layers, detector_from, detector_json, false_alarms_from
-from setfleet.protocol.fields import MAX_TARGET_ID, _get, _int, _list, _points  # noqa: F401 - re-exported
+from setfleet.protocol.fields import MAX_FLAGS, MAX_TARGET_ID, _get, _int, _list, _points  # noqa: F401 - re-exported
 from setfleet.protocol.geojson import MAX_VERTICES, decode_set, encode_set, finite as _num  # noqa: F401 - re-exported
 from setfleet.protocol.schemas import DETECTOR_SCHEMAS, LINK_STATUSES  # noqa: F401 - re-exported
 from setfleet.protocol.wire import Cut
@@ -187,9 +187,6 @@ def _targets_from(v: Any, strict: bool, cuts: bool) -> dict[int, BaseGeometry | 
         else:
             out[j] = decode_set(_get(item, "set", ""), f"targets[{n}].set", strict)
     return out
-
-
-MAX_FLAGS = 2**32 - 1  # Estimate.flags: 32 bits (a uint32 on the wire)
 
 
 @dataclass(frozen=True)

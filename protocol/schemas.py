@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 
 from setfleet.protocol.detector import DETECTOR_PROPS, TRUTH_DETECTOR_PROPS
+from setfleet.protocol.fields import MAX_FLAGS
 
 _NUM = {"type": "number"}
 _INT = {"type": "integer", "minimum": 0}
@@ -70,7 +71,7 @@ _ESTIMATE_PROPS = {
     },
     "undetected": _SET,
     "plan": _POINTS,
-    "flags": {"type": "integer", "minimum": 0, "maximum": 2**32 - 1},
+    "flags": {"type": "integer", "minimum": 0, "maximum": MAX_FLAGS},
 }
 _ESTIMATE_REQUIRED = ["step", "uav", "x", "y", "heading", "detected", "targets", "undetected"]
 # The optional fields of an imperfect detector (issue 12). A log whose scenario has one

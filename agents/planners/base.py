@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from setfleet.agents.dynamics import Pose, step
 from setfleet.agents.estimator import SetEstimate
 from setfleet.agents.model import UavModel, derive
-from setfleet.protocol.messages import MAX_FLAGS
+from setfleet.protocol.fields import MAX_FLAGS, _int
 from setfleet.protocol.scenario import Scenario
 from setfleet.world.sensor import SensorModel
 
@@ -99,8 +99,7 @@ class Guarded:
                 raise ValueError(f"a plan needs finite turns, got {plan.turns!r}")
             if not all(len(p) == 2 and all(isinstance(c, numbers.Real) and math.isfinite(c) for c in p) for p in plan.positions):
                 raise ValueError("a plan's positions are finite (x, y) pairs")  # the UAV announces them
-            if isinstance(plan.flags, bool) or not isinstance(plan.flags, int) or not 0 <= plan.flags <= MAX_FLAGS:
-                raise ValueError(f"a plan's flags are an integer in [0, 2**32), got {plan.flags!r}")
+            _int(plan.flags, "a plan's flags", MAX_FLAGS)  # the estimate's own check
             return plan
         except Exception as exc:  # a planner's bug, whatever it is: see the class
             self.errors += 1

@@ -70,6 +70,15 @@ class NoTurn(Planner):
         if ctx.step == 2:
             return Plan((0.1,), ((float("inf"), 0.0),))
         return rollout(ctx.pose, (float("nan"),), self.scenario)
+
+
+class BadFlags(Planner):
+    """Circles, with flags for the fleet that no estimate can carry at steps 1-3."""
+
+    def plan(self, ctx: PlanContext) -> Plan:
+        plan = rollout(ctx.pose, (self.scenario.uavs.max_turn_rad,), self.scenario)
+        bad = {1: -1, 2: 2**32, 3: True}.get(ctx.step)
+        return plan if bad is None else Plan(plan.turns, plan.positions, bad)
 '''
 
 
@@ -218,6 +227,12 @@ def test_a_planner_that_raises_costs_its_uav_a_step_of_guidance_not_the_run(plug
     assert "a plan needs finite turns" in nan.summary["planner_errors"]["0"]["first"]
     assert api.run(api.load_scenario("paper-static", steps=STEPS, **{"planner.kind": "my_circler:Circler"}), tmp_path / "ok",
                    executor="inprocess", rrd=False).summary["planner_errors"] == {}
+    # flags an estimate cannot carry (negative, past 32 bits, a bool) are a planner's error too
+    flags = api.run(api.load_scenario("paper-static", steps=STEPS, **{"planner.kind": "my_circler:BadFlags"}),
+                    tmp_path / "flags", executor="inprocess", rrd=False)
+    assert flags.ok and {e["count"] for e in flags.summary["planner_errors"].values()} == {3}
+    assert "step 1: ProtocolError: a plan's flags: expected an integer in [0, 4294967295], got -1" == \
+        flags.summary["planner_errors"]["0"]["first"]
 
 
 @pytest.mark.slow
